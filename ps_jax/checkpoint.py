@@ -1,0 +1,142 @@
+"""Official PyTorch checkpoints <-> Flax params.
+
+One rule table maps a state_dict key to a Flax path: dotted names with the
+Sequential/ModuleList indices merged into the preceding name (`stem.0.1.conv.weight`
+-> `stem_0_1/conv/kernel`), `weight` -> `kernel` (LayerNorm: `scale`), and a layout
+transform chosen by tensor rank and by whether the module is a transposed conv.
+Loading is strict: missing, unexpected and mis-shaped tensors are listed together.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Dict, Iterable, Mapping, Tuple
+
+import numpy as np
+
+# Modules that are transposed convolutions (torch weight layout [in, out, k...]).
+_CONV_T = re.compile(
+    r"(resize_layers\.[01]\.weight$|feat_transfer\.conv_up_\d+x\.weight$|^spx_2\.conv1\.conv\.weight$"
+    r"|^spx\.weight$|^hourglass\.conv\d_up\.conv\.weight$)")
+_LN = re.compile(r"(^|\.)(norm|norm1|norm2)\.weight$")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that does not fit the model; the message lists every problem."""
+
+
+def torch_key_to_path(key: str) -> Tuple[str, ...]:
+    parts = key.split(".")
+    path = []
+    for p in parts:
+        if p.isdigit() and path:
+            path[-1] = f"{path[-1]}_{p}"
+        else:
+            path.append(p)
+    if path[-1] == "weight":
+        path[-1] = "scale" if _LN.search(key) else "kernel"
+    return tuple(path)
+
+
+# Original module names that themselves end in _<digits> (not Sequential indices).
+_NATIVE = re.compile(r"^(agg_\d+|spx_\d+|feature_att(?:_up)?_\d+)((?:_\d+)*)$")
+_INDEXED = re.compile(r"^(.*?)((?:_\d+)+)$")
+
+
+def path_to_torch_key(path: Tuple[str, ...]) -> str:
+    out = []
+    for p in path:
+        m = _NATIVE.match(p) or _INDEXED.match(p)
+        if m:
+            out.append(m.group(1))
+            out.extend(i for i in m.group(2).split("_") if i)
+        else:
+            out.append(p)
+    if out[-1] in ("kernel", "scale"):
+        out[-1] = "weight"
+    return ".".join(out)
+
+
+def _to_flax(key: str, w: np.ndarray) -> np.ndarray:
+    if not key.endswith("weight") or w.ndim == 1:
+        return w
+    if w.ndim == 2:
+        return w.T
+    spatial = tuple(range(2, w.ndim))
+    if _CONV_T.search(key):
+        return w.transpose(spatial + (0, 1))
+    return w.transpose(spatial + (1, 0))
+
+
+def _to_torch(key: str, w: np.ndarray) -> np.ndarray:
+    if not key.endswith("weight") or w.ndim == 1:
+        return w
+    if w.ndim == 2:
+        return w.T
+    n = w.ndim - 2
+    if _CONV_T.search(key):
+        return w.transpose((n, n + 1) + tuple(range(n)))
+    return w.transpose((n + 1, n) + tuple(range(n)))
+
+
+def flatten(tree: Mapping, prefix=()) -> Dict[Tuple[str, ...], np.ndarray]:
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            out.update(flatten(v, prefix + (k,)))
+        else:
+            out[prefix + (k,)] = v
+    return out
+
+
+def unflatten(flat: Mapping[Tuple[str, ...], np.ndarray]) -> Dict:
+    tree: Dict = {}
+    for path, v in flat.items():
+        node = tree
+        for p in path[:-1]:
+            node = node.setdefault(p, {})
+        node[path[-1]] = v
+    return tree
+
+
+def _shape(s) -> str:
+    return "(" + ", ".join(str(int(d)) for d in s) + ")"
+
+
+def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:
+    """torch state_dict (numpy arrays) -> Flax params, strictly against `reference`
+    (a param tree or a tree of ShapeDtypeStructs of the target config)."""
+    ref = flatten(reference)
+    ref_keys = {path_to_torch_key(p): p for p in ref}
+    missing = [k for k in ref_keys if k not in state]
+    unexpected = [k for k in state if k not in ref_keys]
+    out, bad = {}, []
+    for key, w in state.items():
+        if key not in ref_keys:
+            continue
+        path = ref_keys[key]
+        arr = _to_flax(key, np.asarray(w, dtype=np.float32))
+        if tuple(arr.shape) != tuple(ref[path].shape):
+            want = _to_torch(key, np.empty(ref[path].shape, np.float32)).shape
+            bad.append(f"{key}: checkpoint {_shape(np.shape(w))}, model expects {_shape(want)}")
+            continue
+        out[path] = arr
+    if missing or unexpected or bad:
+        lines = []
+        if missing:
+            lines.append(f"{len(missing)} missing: " + ", ".join(
+                f"{k} {_shape(_to_torch(k, np.empty(ref[ref_keys[k]].shape, np.float32)).shape)}"
+                for k in missing))
+        if unexpected:
+            lines.append(f"{len(unexpected)} unexpected: " + ", ".join(
+                f"{k} {_shape(np.shape(state[k]))}" for k in unexpected))
+        if bad:
+            lines.append(f"{len(bad)} mis-shaped: " + "; ".join(bad))
+        raise CheckpointError("checkpoint does not fit the model: " + " | ".join(lines))
+    return unflatten(out)
+
+
+def params_to_state_dict(params: Mapping) -> Dict[str, np.ndarray]:
+    """Flax params -> torch state_dict layout (numpy), in the original key names."""
+    return {path_to_torch_key(p): np.ascontiguousarray(_to_torch(path_to_torch_key(p), np.asarray(v)))
+            for p, v in flatten(params).items()}

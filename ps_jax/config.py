@@ -1,0 +1,120 @@
+"""Model configurations: frozen dataclasses with the official presets.
+
+The values mirror the original code's hydra config (`config/model/promptstereo.yaml`)
+and the DINOv2 encoder presets.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class ViTConfig:
+    """DINOv2 encoder (patch 14, pos-embed grid 37x37, LayerScale, no registers)."""
+
+    embed_dim: int = 1024
+    depth: int = 24
+    num_heads: int = 16
+    mlp_ratio: float = 4.0
+    patch_size: int = 14
+    img_size: int = 518
+    layers: Tuple[int, ...] = (4, 11, 17, 23)  # 0-based blocks returned to the DPT head
+    ln_eps: float = 1e-6
+
+    @property
+    def grid(self) -> int:
+        return self.img_size // self.patch_size
+
+
+VIT_PRESETS = {
+    "vits": ViTConfig(384, 12, 6, layers=(2, 5, 8, 11)),
+    "vitb": ViTConfig(768, 12, 12, layers=(2, 5, 8, 11)),
+    "vitl": ViTConfig(1024, 24, 16, layers=(4, 11, 17, 23)),
+    "vitg": ViTConfig(1536, 40, 24, layers=(9, 19, 29, 39)),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class PromptStereoConfig:
+    """Whole-model configuration. `max_disp` is the original's `gwc_max_disp`."""
+
+    vit: ViTConfig = VIT_PRESETS["vitl"]
+    features: int = 256
+    out_channels: Tuple[int, int, int, int] = (256, 512, 1024, 1024)
+    feat_dim: Tuple[int, int, int, int] = (64, 128, 192, 256)
+    stem_dim: Tuple[int, int, int, int, int] = (32, 64, 128, 192, 256)
+    max_disp: int = 192
+    gwc_group: int = 8
+    corr_levels: int = 2
+    corr_radius: int = 4
+    n_downsample: int = 2
+    # Runtime options (not part of the weights).
+    dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16
+    lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
+    remat: bool = False  # jax.checkpoint the iteration body (training memory)
+
+    def __post_init__(self):
+        problems = []
+        if self.feat_dim[3] != self.features:
+            problems.append(f"feat_dim[3]={self.feat_dim[3]} must equal features={self.features}")
+        if self.feat_dim[0] % self.gwc_group:
+            problems.append(f"feat_dim[0]={self.feat_dim[0]} must be a multiple of gwc_group={self.gwc_group}")
+        if self.max_disp % 32 or self.max_disp <= 0:
+            problems.append(f"max_disp={self.max_disp} must be a positive multiple of 32")
+        if self.n_downsample != 2:
+            problems.append("n_downsample must be 2 (features live at 1/4 resolution)")
+        if self.dtype not in ("float32", "bfloat16"):
+            problems.append(f"dtype={self.dtype!r} must be 'float32' or 'bfloat16'")
+        if self.lookup not in ("gather", "tent"):
+            problems.append(f"lookup={self.lookup!r} must be 'gather' or 'tent'")
+        if problems:
+            raise ValueError("invalid PromptStereoConfig: " + "; ".join(problems))
+
+    @property
+    def num_disp(self) -> int:
+        """Disparity slots of the group-wise volume at 1/4 resolution."""
+        return self.max_disp // 4
+
+    @property
+    def corr_channels(self) -> int:
+        return (self.gwc_group + 1) * (2 * self.corr_radius + 1) * self.corr_levels
+
+    @property
+    def mask_channels(self) -> int:
+        # The original writes (2 ** n_downsample ** 2) * 9: ** is right-associative.
+        return (2 ** (self.n_downsample ** 2)) * 9
+
+    def replace(self, **kw) -> "PromptStereoConfig":
+        return dataclasses.replace(self, **kw)
+
+
+PRESETS = {
+    "vitl": PromptStereoConfig(),
+    "vitl-576": PromptStereoConfig(max_disp=576),
+    "small": PromptStereoConfig(
+        vit=VIT_PRESETS["vits"],
+        features=64,
+        out_channels=(48, 96, 192, 384),
+        feat_dim=(16, 32, 48, 64),
+        stem_dim=(8, 16, 32, 48, 64),
+    ),
+    "tiny": PromptStereoConfig(
+        vit=ViTConfig(32, 12, 2, layers=(2, 5, 8, 11)),
+        features=32,
+        out_channels=(16, 32, 64, 128),
+        feat_dim=(8, 16, 24, 32),
+        stem_dim=(4, 8, 16, 24, 32),
+        max_disp=64,
+        gwc_group=4,
+    ),
+}
+
+
+def get_config(preset) -> PromptStereoConfig:
+    """A preset name or a config object -> config."""
+    if isinstance(preset, PromptStereoConfig):
+        return preset
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+    return PRESETS[preset]

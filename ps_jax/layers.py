@@ -1,0 +1,158 @@
+"""Flax Linen layers with PyTorch parameter semantics.
+
+Parameters keep the original's module names (so a checkpoint key maps to a Flax
+path by a fixed rule) and PyTorch's default initialisation. Kernels are stored
+channels-last: conv `[k..., in, out]`, transposed conv `[k..., in, out]`,
+linear `[in, out]`. Computation follows the dtype of the input.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from . import ops
+
+
+def torch_uniform(fan_in: int):
+    """PyTorch's default Conv/Linear init: U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
+    bound = 1.0 / math.sqrt(max(fan_in, 1))
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+def _tuple(v, n):
+    return (v,) * n if isinstance(v, int) else tuple(v)
+
+
+class Conv(nn.Module):
+    """Conv2d / Conv3d (`ndim`), torch padding. x `[B,(D,)H,W,C]`."""
+
+    features: int
+    kernel_size: int = 3
+    stride: int = 1
+    padding: int = 0
+    use_bias: bool = True
+    ndim: int = 2
+
+    @nn.compact
+    def __call__(self, x):
+        k = _tuple(self.kernel_size, self.ndim)
+        cin = x.shape[-1]
+        fan_in = cin * math.prod(k)
+        kernel = self.param("kernel", torch_uniform(fan_in), k + (cin, self.features))
+        if self.ndim == 3:
+            y = ops.conv3d(x, kernel, self.stride, self.padding)
+        else:
+            y = ops.conv2d(x, kernel, self.stride, self.padding)
+        if self.use_bias:
+            y = y + self.param("bias", torch_uniform(fan_in), (self.features,)).astype(y.dtype)
+        return y
+
+
+class ConvTranspose(nn.Module):
+    """ConvTranspose2d / ConvTranspose3d (k4 s2 p1 only in 3-D). x `[B,(D,)H,W,C]`."""
+
+    features: int
+    kernel_size: int
+    stride: int
+    padding: int = 0
+    output_padding: int = 0
+    use_bias: bool = True
+    ndim: int = 2
+
+    @nn.compact
+    def __call__(self, x):
+        k = _tuple(self.kernel_size, self.ndim)
+        cin = x.shape[-1]
+        fan_in = self.features * math.prod(k)  # torch computes it from weight dim 1
+        kernel = self.param("kernel", torch_uniform(fan_in), k + (cin, self.features))
+        if self.ndim == 3:
+            if (self.kernel_size, self.stride, self.padding, self.output_padding) != (4, 2, 1, 0):
+                raise NotImplementedError("3-D transposed conv is implemented for k4 s2 p1")
+            y = ops.conv_transpose3d_k4s2p1(x, kernel)
+        else:
+            y = ops.conv_transpose2d(x, kernel, self.stride, self.padding, self.output_padding)
+        if self.use_bias:
+            y = y + self.param("bias", torch_uniform(fan_in), (self.features,)).astype(y.dtype)
+        return y
+
+
+class BasicConv(nn.Module):
+    """conv (no bias) -> InstanceNorm -> LeakyReLU(0.01) | ReLU | nothing.
+
+    The convolution is the child `conv`, as in the original's `BasicConv`.
+    """
+
+    features: int
+    kernel_size: int = 3
+    stride: int = 1
+    padding: int = 1
+    act: Optional[str] = "leaky"
+    norm: bool = True
+    ndim: int = 2
+    deconv: bool = False
+
+    @nn.compact
+    def __call__(self, x):
+        if self.deconv:
+            x = ConvTranspose(self.features, self.kernel_size, self.stride, self.padding,
+                              use_bias=False, ndim=self.ndim, name="conv")(x)
+        else:
+            x = Conv(self.features, self.kernel_size, self.stride, self.padding,
+                     use_bias=False, ndim=self.ndim, name="conv")(x)
+        if self.norm:
+            x = ops.instance_norm(x)
+        if self.act == "leaky":
+            x = ops.leaky_relu(x)
+        elif self.act == "relu":
+            x = jax.nn.relu(x)
+        return x
+
+
+class Linear(nn.Module):
+    features: int
+
+    @nn.compact
+    def __call__(self, x):
+        cin = x.shape[-1]
+        kernel = self.param("kernel", torch_uniform(cin), (cin, self.features))
+        bias = self.param("bias", torch_uniform(cin), (self.features,))
+        return jnp.einsum("...i,io->...o", x, kernel.astype(x.dtype)) + bias.astype(x.dtype)
+
+
+class LayerNorm(nn.Module):
+    eps: float = 1e-6
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (c,))
+        bias = self.param("bias", nn.initializers.zeros, (c,))
+        xf = x.astype(jnp.float32)
+        mean = jnp.mean(xf, -1, keepdims=True)
+        var = jnp.mean(jnp.square(xf - mean), -1, keepdims=True)
+        y = (xf - mean) * jax.lax.rsqrt(var + self.eps) * scale + bias
+        return y.astype(x.dtype)
+
+
+class ResidualConvUnit(nn.Module):
+    """DPT RCU: relu -> conv3x3 -> relu -> conv3x3 -> + input (no BN)."""
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        y = Conv(c, 3, padding=1, name="conv1")(jax.nn.relu(x))
+        y = Conv(c, 3, padding=1, name="conv2")(jax.nn.relu(y))
+        return y + x
+
+
+def seq_names(prefix: str, n: int) -> Sequence[str]:
+    """Names of the children of a torch nn.Sequential called `prefix`."""
+    return [f"{prefix}_{i}" for i in range(n)]

@@ -1,0 +1,275 @@
+"""Torch-exact building blocks in NHWC (volumes NDHWC).
+
+Each function reproduces one PyTorch operation of the original model to float32
+rounding; the recipes are the ones measured in the porting notes (explicit padding,
+align-corners interpolation matrices, zero-padded 1-D linear sampling, ...).
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+HIGHEST = lax.Precision.HIGHEST
+_DN2 = ("NHWC", "HWIO", "NHWC")
+
+
+def _pairs(p, n):
+    if isinstance(p, int):
+        return [(p, p)] * n
+    return [tuple(q) if not isinstance(q, int) else (q, q) for q in p]
+
+
+def conv2d(x, kernel, stride=1, padding=0, dilation=1):
+    """2-D convolution. x `[B,H,W,C]`, kernel `[kh,kw,C,O]` -> `[B,H',W',O]`.
+
+    Padding is explicit (torch semantics), never 'SAME'.
+    """
+    s = (stride, stride) if isinstance(stride, int) else tuple(stride)
+    kernel = kernel.astype(x.dtype)
+    if kernel.shape[0] == kernel.shape[1] == 1 and s == (1, 1) and padding == 0:
+        return jnp.einsum("bhwc,co->bhwo", x, kernel[0, 0])
+    return lax.conv_general_dilated(
+        x, kernel, s, _pairs(padding, 2), rhs_dilation=(dilation, dilation),
+        dimension_numbers=_DN2)
+
+
+def conv3d(x, kernel, stride=1, padding=0):
+    """3-D convolution. x `[B,D,H,W,C]`, kernel `[kd,kh,kw,C,O]` -> `[B,D',H',W',O]`.
+
+    XLA's CPU 3-D convolution is slow, so the depth taps are folded into channels
+    and the whole thing runs as one 2-D convolution over B*D' images.
+    """
+    kd, kh, kw, c, o = kernel.shape
+    b, d = x.shape[:2]
+    kernel = kernel.astype(x.dtype)
+    if kd == kh == kw == 1 and stride == 1:
+        return jnp.einsum("bdhwc,co->bdhwo", x, kernel[0, 0, 0])
+    if padding:
+        x = jnp.pad(x, ((0, 0), (padding, padding), (0, 0), (0, 0), (0, 0)))
+    d_out = (x.shape[1] - kd) // stride + 1
+    taps = [x[:, t: t + stride * (d_out - 1) + 1: stride] for t in range(kd)]
+    xf = jnp.concatenate(taps, axis=-1) if kd > 1 else taps[0]
+    xf = xf.reshape((b * d_out,) + xf.shape[2:])
+    kf = kernel.transpose(1, 2, 0, 3, 4).reshape(kh, kw, kd * c, o)
+    y = conv2d(xf, kf, stride, padding)
+    return y.reshape((b, d_out) + y.shape[1:])
+
+
+def conv_transpose2d(x, kernel, stride, padding=0, output_padding=0):
+    """ConvTranspose2d. x `[B,H,W,I]`, kernel `[kh,kw,I,O]` (torch `[I,O,kh,kw]`
+    transposed (2,3,0,1)) -> `[B,(H-1)s-2p+k+op, ...,O]`."""
+    kh, kw, i, o = kernel.shape
+    kernel = kernel.astype(x.dtype)
+    if kh == kw == stride and padding == 0 and output_padding == 0:
+        # Kernel == stride: every output pixel sees exactly one input pixel.
+        b, h, w, _ = x.shape
+        y = jnp.einsum("bhwi,yxio->bhywxo", x, kernel)
+        return y.reshape(b, h * kh, w * kw, o)
+    pads = [(k - 1 - padding, k - 1 - padding + output_padding) for k in (kh, kw)]
+    return lax.conv_transpose(
+        x, jnp.swapaxes(kernel, -1, -2), (stride, stride), pads,
+        dimension_numbers=_DN2, transpose_kernel=True)
+
+
+# Per axis, a k4 s2 p1 transposed conv is two 2-tap convolutions (even/odd outputs);
+# _PHASE_TAPS[a][t] is the kernel index used by tap t of phase a.
+_PHASE_TAPS = ((3, 1), (2, 0))
+
+
+def conv_transpose3d_k4s2p1(x, kernel):
+    """ConvTranspose3d(k=4, s=2, p=1). x `[B,D,H,W,I]`, kernel `[4,4,4,I,O]` ->
+    `[B,2D,2H,2W,O]`.
+
+    XLA's transposed 3-D convolution is pathologically slow; this is the exact
+    sub-pixel form: one 2x2x2 convolution producing all 8 output phases at once.
+    """
+    b, d, h, w, i = x.shape
+    o = kernel.shape[-1]
+    kernel = kernel.astype(x.dtype)
+    idx = np.array(_PHASE_TAPS)  # [phase, tap] -> kernel index
+    # kd[td,ad,th,ah,tw,aw,I,O] = kernel[idx[ad,td], idx[ah,th], idx[aw,tw]]
+    kd = kernel[idx.T][:, :, idx.T][:, :, :, :, idx.T]  # [td,ad,th,ah,tw,aw,I,O]
+    k8 = kd.transpose(0, 2, 4, 6, 1, 3, 5, 7).reshape(2, 2, 2, i, 8 * o)
+    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (1, 1), (0, 0)))
+    y = conv3d(xp, k8)  # [B, D+1, H+1, W+1, 8*O]
+    y = y.reshape(b, d + 1, h + 1, w + 1, 2, 2, 2, o)
+    phases = []
+    for ad in (0, 1):
+        for ah in (0, 1):
+            for aw in (0, 1):
+                phases.append(y[:, ad:ad + d, ah:ah + h, aw:aw + w, ad, ah, aw])
+    out = jnp.stack(phases, axis=4).reshape(b, d, h, w, 2, 2, 2, o)
+    out = out.transpose(0, 1, 4, 2, 5, 3, 6, 7)
+    return out.reshape(b, 2 * d, 2 * h, 2 * w, o)
+
+
+def instance_norm(x, eps=1e-5):
+    """InstanceNorm (affine=False, no running stats): stats over all spatial axes,
+    per sample and channel, biased two-pass variance, computed in float32."""
+    axes = tuple(range(1, x.ndim - 1))
+    xf = x.astype(jnp.float32)
+    mean = jnp.mean(xf, axis=axes, keepdims=True)
+    var = jnp.mean(jnp.square(xf - mean), axis=axes, keepdims=True)
+    return ((xf - mean) * lax.rsqrt(var + eps)).astype(x.dtype)
+
+
+def leaky_relu(x):
+    return jnp.where(x >= 0, x, 0.01 * x)
+
+
+@functools.lru_cache(maxsize=None)
+def _linear_ac_matrix(n_out: int, n_in: int) -> np.ndarray:
+    """`[n_out, n_in]` bilinear weights with align_corners=True, torch's float32 math."""
+    m = np.zeros((n_out, n_in), np.float32)
+    if n_in == 1 or n_out == 1:
+        m[:, 0] = 1.0
+        return m
+    scale = np.float32((n_in - 1) / (n_out - 1))
+    src = scale * np.arange(n_out, dtype=np.float32)
+    i0 = np.minimum(np.floor(src).astype(np.int64), n_in - 1)
+    i1 = np.minimum(i0 + 1, n_in - 1)
+    l1 = (src - i0.astype(np.float32)).astype(np.float32)
+    l0 = np.float32(1) - l1
+    rows = np.arange(n_out)
+    np.add.at(m, (rows, i0), l0)
+    np.add.at(m, (rows, i1), l1)
+    return m
+
+
+def resize_bilinear_ac(x, out_h: int, out_w: int):
+    """Bilinear resize with align_corners=True. x `[B,H,W,C]` -> `[B,out_h,out_w,C]`."""
+    h, w = x.shape[1:3]
+    if (h, w) == (out_h, out_w):
+        return x
+    mh = jnp.asarray(_linear_ac_matrix(out_h, h), x.dtype)
+    mw = jnp.asarray(_linear_ac_matrix(out_w, w), x.dtype)
+    y = jnp.einsum("oh,bhwc->bowc", mh, x, precision=HIGHEST)
+    return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST)
+
+
+def _cubic(t, a=-0.75):
+    t = np.abs(t)
+    return np.where(t <= 1, ((a + 2) * t - (a + 3)) * t * t + 1,
+                    np.where(t < 2, ((a * t - 5 * a) * t + 8 * a) * t - 4 * a, 0.0))
+
+
+@functools.lru_cache(maxsize=None)
+def bicubic_matrix(n_out: int, n_in: int, scale_factor: float) -> np.ndarray:
+    """`[n_out, n_in]` weights of torch's bicubic interpolate (A=-0.75, taps clamped
+    to the border, align_corners=False) sampling at the GIVEN scale factor:
+    src = (dst + 0.5) / scale_factor - 0.5."""
+    inv = np.float32(1.0 / scale_factor)
+    src = inv * (np.arange(n_out, dtype=np.float32) + np.float32(0.5)) - np.float32(0.5)
+    i0 = np.floor(src)
+    t = (src - i0).astype(np.float64)
+    m = np.zeros((n_out, n_in), np.float64)
+    rows = np.arange(n_out)
+    for k in range(-1, 3):
+        idx = np.clip(i0.astype(np.int64) + k, 0, n_in - 1)
+        np.add.at(m, (rows, idx), _cubic(t - k))
+    return m.astype(np.float32)
+
+
+def avg_pool_3s2p1(x):
+    """avg_pool2d(kernel 3, stride 2, padding 1, count_include_pad=True). `[B,H,W,C]`."""
+    s = lax.reduce_window(x, jnp.array(0, x.dtype), lax.add, (1, 3, 3, 1), (1, 2, 2, 1),
+                          ((0, 0), (1, 1), (1, 1), (0, 0)))
+    return s / 9.0
+
+
+def avg_pool_pairs(x, axis):
+    """avg_pool by 2 along `axis` (odd lengths drop the last element, as torch)."""
+    n = x.shape[axis] // 2
+    x = lax.slice_in_dim(x, 0, 2 * n, axis=axis)
+    shape = x.shape[:axis] + (n, 2) + x.shape[axis + 1:]
+    return jnp.mean(x.reshape(shape), axis=axis + 1)
+
+
+def grid_sample_coord(c, size: int):
+    """The pixel coordinate grid_sample(align_corners=True) actually samples at,
+    after the original's normalize (2c/(L-1)-1) and torch's unnormalize."""
+    if size == 1:
+        return jnp.zeros_like(c)
+    n = 2 * c / (size - 1) - 1
+    return (n + 1) / 2 * (size - 1)
+
+
+def sample_linear_zeros(values, coords, mode="gather"):
+    """1-D linear interpolation along the last axis with zero padding.
+
+    values `[..., L]`, coords `[..., K]` (pixel units, broadcastable leading axes)
+    -> `[..., K]`. Taps outside [0, L-1] contribute zero (grid_sample 'zeros').
+    """
+    length = values.shape[-1]
+    if mode == "tent":
+        # Matmul form: weights max(0, 1-|c-j|); avoids gathers (slow on TPU).
+        j = jnp.arange(length, dtype=coords.dtype)
+        wts = jnp.maximum(0.0, 1.0 - jnp.abs(coords[..., None] - j))
+        return jnp.einsum("...kl,...l->...k", wts, values, precision=HIGHEST)
+    x0f = jnp.floor(coords)
+    w1 = coords - x0f
+    w0 = (x0f + 1) - coords
+    x0 = x0f.astype(jnp.int32)
+    x1 = x0 + 1
+    lead = jnp.broadcast_shapes(values.shape[:-1], coords.shape[:-1])
+    v = jnp.broadcast_to(values, lead + (length,))
+
+    def tap(ix):
+        ok = (ix >= 0) & (ix <= length - 1)
+        g = jnp.take_along_axis(v, jnp.broadcast_to(jnp.clip(ix, 0, length - 1), lead + ix.shape[-1:]), axis=-1)
+        return jnp.where(ok, g, 0.0)
+
+    return tap(x0) * w0 + tap(x1) * w1
+
+
+def warp_rows(feat, disp):
+    """Sample `feat` at (x - disp, y) with bilinear, zero padding, align_corners=True.
+
+    feat `[B,H,W,C]`, disp `[B,H,W]` -> `[B,H,W,C]`. Rows are exact, so this is a
+    per-row 1-D interpolation.
+    """
+    b, h, w, c = feat.shape
+    xs = jnp.arange(w, dtype=jnp.float32)
+    cx = grid_sample_coord(xs[None, None, :] - disp, w)  # [B,H,W]
+    x0f = jnp.floor(cx)
+    w1 = cx - x0f
+    w0 = (x0f + 1) - cx
+    x0 = x0f.astype(jnp.int32)
+
+    def tap(ix):
+        ok = (ix >= 0) & (ix <= w - 1)
+        g = jnp.take_along_axis(feat, jnp.clip(ix, 0, w - 1)[..., None], axis=2)
+        return jnp.where(ok[..., None], g, 0.0)
+
+    return (tap(x0) * w0[..., None] + tap(x0 + 1) * w1[..., None]).astype(feat.dtype)
+
+
+def unfold3x3(x):
+    """F.unfold(kernel 3, padding 1) of a one-channel map. `[B,H,W]` -> `[B,H,W,9]`,
+    neighbour k = ky*3 + kx, zero padded."""
+    h, w = x.shape[1:]
+    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1)))
+    return jnp.stack([xp[:, ky:ky + h, kx:kx + w] for ky in range(3) for kx in range(3)], -1)
+
+
+def normalize_disparity(x):
+    """Median / mean-absolute-deviation normalisation of `[B,H,W]` in float32.
+
+    Returns (normalised, scale [B], shift [B]). shift is the linear-interpolated
+    median (torch.nanquantile(.,0.5)); scale = mean |x - shift|. Where the map is
+    constant (scale 0) the original divides 0 by 0 (all-NaN output); here the
+    division uses 1 instead, giving normalised zeros, and every other case is
+    unchanged.
+    """
+    xf = x.astype(jnp.float32)
+    flat = xf.reshape(xf.shape[0], -1)
+    shift = jnp.nanquantile(flat, 0.5, axis=1)
+    shift = jnp.nan_to_num(shift, nan=0.0)
+    scale = jnp.nanmean(jnp.abs(flat - shift[:, None]), axis=1)
+    scale = jnp.nan_to_num(scale, nan=1.0)
+    safe = jnp.where(scale > 0, scale, 1.0)
+    return (xf - shift[:, None, None]) / safe[:, None, None], scale, shift

@@ -1,0 +1,117 @@
+"""DINOv2 ViT encoder (the frozen backbone of Depth Anything V2)."""
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from . import ops
+from .config import ViTConfig
+from .layers import Conv, LayerNorm, Linear
+
+
+def interpolate_pos_embed(pos_embed, grid: int, gh: int, gw: int):
+    """Resize the `[1, 1+grid*grid, C]` positional embedding to a gh x gw patch grid.
+
+    DINOv2 interpolates bicubically (A=-0.75) in float32 with scale factors
+    (n + 0.1) / grid, sampling at that scale rather than at out/in; the square
+    training grid is returned as is. -> `[1, 1+gh*gw, C]`.
+    """
+    if gh == grid and gw == grid:
+        return pos_embed
+    cls, patch = pos_embed[:, :1], pos_embed[:, 1:].astype(jnp.float32)
+    c = patch.shape[-1]
+    patch = patch.reshape(grid, grid, c)
+    mh = jnp.asarray(ops.bicubic_matrix(gh, grid, (gh + 0.1) / grid))
+    mw = jnp.asarray(ops.bicubic_matrix(gw, grid, (gw + 0.1) / grid))
+    patch = jnp.einsum("oh,hwc->owc", mh, patch, precision=ops.HIGHEST)
+    patch = jnp.einsum("pw,owc->opc", mw, patch, precision=ops.HIGHEST)
+    patch = patch.reshape(1, gh * gw, c).astype(pos_embed.dtype)
+    return jnp.concatenate([cls, patch], axis=1)
+
+
+class Attention(nn.Module):
+    num_heads: int
+
+    @nn.compact
+    def __call__(self, x):
+        b, n, c = x.shape
+        hd = c // self.num_heads
+        qkv = Linear(3 * c, name="qkv")(x).reshape(b, n, 3, self.num_heads, hd)
+        q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]  # [B,N,heads,hd]
+        q = q * (hd ** -0.5)  # DINOv2 scales q before q @ k^T
+        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k)
+        attn = jax.nn.softmax(logits.astype(jnp.float32), axis=-1).astype(x.dtype)
+        out = jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, n, c)
+        return Linear(c, name="proj")(out)
+
+
+class LayerScale(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        gamma = self.param("gamma", nn.initializers.ones, (x.shape[-1],))
+        return x * gamma.astype(x.dtype)
+
+
+class Block(nn.Module):
+    cfg: ViTConfig
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        eps = self.cfg.ln_eps
+        y = Attention(self.cfg.num_heads, name="attn")(LayerNorm(eps, name="norm1")(x))
+        x = x + LayerScale(name="ls1")(y)
+        y = LayerNorm(eps, name="norm2")(x)
+        y = MlpBlock(int(c * self.cfg.mlp_ratio), name="mlp")(y)
+        return x + LayerScale(name="ls2")(y)
+
+
+class MlpBlock(nn.Module):
+    hidden: int
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        y = jax.nn.gelu(Linear(self.hidden, name="fc1")(x), approximate=False)
+        return Linear(c, name="fc2")(y)
+
+
+class DinoVisionTransformer(nn.Module):
+    """x `[B,H,W,3]` (H, W multiples of 14, ImageNet-normalised) -> four token maps
+    `[B,H/14,W/14,C]` (after the final LayerNorm) and their class tokens `[B,C]`."""
+
+    cfg: ViTConfig
+
+    @nn.compact
+    def __call__(self, x):
+        cfg = self.cfg
+        c, p, g = cfg.embed_dim, cfg.patch_size, cfg.grid
+        b, h, w, _ = x.shape
+        if h % p or w % p:
+            raise ValueError(f"ViT input {h}x{w} is not a multiple of the patch size {p}")
+        gh, gw = h // p, w // p
+        cls_token = self.param("cls_token", nn.initializers.normal(1e-6), (1, 1, c))
+        pos_embed = self.param("pos_embed", nn.initializers.truncated_normal(0.02), (1, 1 + g * g, c))
+        self.param("mask_token", nn.initializers.zeros, (1, c))  # unused, kept for checkpoints
+        tok = PatchEmbed(c, p, name="patch_embed")(x).reshape(b, gh * gw, c)
+        tok = jnp.concatenate([jnp.broadcast_to(cls_token.astype(tok.dtype), (b, 1, c)), tok], 1)
+        tok = tok + interpolate_pos_embed(pos_embed, g, gh, gw).astype(tok.dtype)
+        norm = LayerNorm(cfg.ln_eps, name="norm")
+        maps, cls = [], []
+        for i in range(cfg.depth):
+            tok = Block(cfg, name=f"blocks_{i}")(tok)
+            if i in cfg.layers:
+                t = norm(tok)
+                cls.append(t[:, 0])
+                maps.append(t[:, 1:].reshape(b, gh, gw, c))
+        return maps, cls
+
+
+class PatchEmbed(nn.Module):
+    dim: int
+    patch: int
+
+    @nn.compact
+    def __call__(self, x):
+        return Conv(self.dim, self.patch, stride=self.patch, name="proj")(x)
