@@ -64,7 +64,7 @@ def spx_branch(match_left, stem0, s0: int, s1: int):
     """Context-upsampling weights from match_left `[B,h,w,d0]` and the left image's
     stem_0 `[B,2h,2w,s0]` -> softmax weights `[B,4h,4w,9]` (parent's spx_4, spx_2, spx)."""
     x = BasicConv(s1, 3, 1, 1, name="spx_4_0")(match_left)
-    x = BasicConv(s1, 3, 1, 1, name="spx_4_1")(x)
+    x = BasicConv(s1, 3, 1, 1, act="relu", name="spx_4_1")(x)  # the second one is ReLU
     x = Conv2x(s0, name="spx_2")(x, stem0)
     logits = ConvTranspose(9, 4, 2, 1, name="spx")(x)
     return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)

@@ -107,14 +107,27 @@ def conv_transpose3d_k4s2p1(x, kernel):
     return out.reshape(b, 2 * d, 2 * h, 2 * w, o)
 
 
-def instance_norm(x, eps=1e-5):
-    """InstanceNorm (affine=False, no running stats): stats over all spatial axes,
-    per sample and channel, biased two-pass variance, computed in float32."""
+def _spatial_mean(x):
+    """Mean over axes 1..-2 (keepdims) with one compensation step: the float32 sum is
+    corrected by the mean of the residuals, close to torch's double accumulation."""
     axes = tuple(range(1, x.ndim - 1))
+    m = jnp.mean(x, axis=axes, keepdims=True)
+    return m + jnp.mean(x - m, axis=axes, keepdims=True)
+
+
+def instance_norm(x, eps=1e-5):
+    """InstanceNorm (affine=False, no running stats): per sample and channel over all
+    spatial axes, biased variance, in float32.
+
+    Like torch's CPU kernel: accurate statistics, then y = x * a + b with
+    a = 1/sqrt(var + eps), b = -mean * a.
+    """
     xf = x.astype(jnp.float32)
-    mean = jnp.mean(xf, axis=axes, keepdims=True)
-    var = jnp.mean(jnp.square(xf - mean), axis=axes, keepdims=True)
-    return ((xf - mean) * lax.rsqrt(var + eps)).astype(x.dtype)
+    mean = _spatial_mean(xf)
+    var = _spatial_mean(jnp.square(xf - mean))
+    a = lax.rsqrt(var + eps)
+    b = -mean * a
+    return (xf * a + b).astype(x.dtype)
 
 
 def leaky_relu(x):
@@ -176,7 +189,7 @@ def bicubic_matrix(n_out: int, n_in: int, scale_factor: float) -> np.ndarray:
 
 def avg_pool_3s2p1(x):
     """avg_pool2d(kernel 3, stride 2, padding 1, count_include_pad=True). `[B,H,W,C]`."""
-    s = lax.reduce_window(x, jnp.array(0, x.dtype), lax.add, (1, 3, 3, 1), (1, 2, 2, 1),
+    s = lax.reduce_window(x, 0.0, lax.add, (1, 3, 3, 1), (1, 2, 2, 1),
                           ((0, 0), (1, 1), (1, 1), (0, 0)))
     return s / 9.0
 
