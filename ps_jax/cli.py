@@ -1,0 +1,768 @@
+"""Command line: ``ps-jax infer``, ``ps-jax demo``, ``ps-jax eval``.
+
+Bad input (missing or unreadable files, pairs of different sizes, empty
+folders, checkpoints that do not fit) ends with exit code 2 and one line
+``ps-jax: error: <problem> (<file>)`` on stderr. Every output file is written
+atomically, and output folders are only created when the first file is
+written, so a run that fails on its first input leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import io as _stdio
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import datasets as ds_mod
+from . import io
+from . import metrics as metrics_mod
+from . import submission as sub_mod
+
+PROG = "ps-jax"
+IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp"}
+FORMATS = ("pfm", "png16", "npy")
+MOTORCYCLE = ("motorcycle_left.png", "motorcycle_right.png", "motorcycle_disp.npz")
+
+
+class CLIError(Exception):
+    """A user-facing failure: printed as one line, exit code 2."""
+
+    def __init__(self, problem: str, path: str | os.PathLike | None = None):
+        self.problem = _one_line(problem)
+        if len(self.problem) > 600:
+            # loaders may list hundreds of keys; keep the line readable
+            self.problem = self.problem[:600] + " ..."
+        self.path = None if path is None else str(path)
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        if self.path and self.path not in self.problem:
+            return f"{self.problem} ({self.path})"
+        return self.problem
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+class _Parser(argparse.ArgumentParser):
+    # one error line instead of argparse's usage dump
+    def error(self, message: str):
+        raise CLIError(f"{message} (see '{self.prog} --help')")
+
+
+# ---------------------------------------------------------------------------
+# progress and timing
+
+
+class Progress:
+    """Single-line progress bar on stderr, drawn only on a terminal.
+
+    Parameters
+    ----------
+    total : int
+        Number of steps; no bar for a single step.
+    """
+
+    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None, width: int = 28):
+        self.total = total
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        if enabled is None:
+            enabled = total > 1 and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.enabled = enabled
+        self.width = width
+        self.done = 0
+        self.start = time.perf_counter()
+        self._drawn = False
+
+    def _draw(self, note: str = "") -> None:
+        if not self.enabled:
+            return
+        frac = self.done / max(self.total, 1)
+        fill = int(round(frac * self.width))
+        elapsed = time.perf_counter() - self.start
+        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        eta_s = f"eta {eta:5.0f}s" if math.isfinite(eta) else "eta    ?"
+        line = f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {eta_s} {note}"
+        self.stream.write("\r" + line[:150] + "\033[K")
+        self.stream.flush()
+        self._drawn = True
+
+    def update(self, note: str = "") -> None:
+        self.done += 1
+        self._draw(note)
+
+    def clear(self) -> None:
+        if self._drawn:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+            self._drawn = False
+
+    def print(self, *args) -> None:
+        """Print a line to stdout without breaking the bar."""
+        drawn = self._drawn
+        self.clear()
+        print(*args, flush=True)
+        if drawn:
+            self._draw()
+
+
+class Runner:
+    """Call ``model.predict`` and time it, keeping compilation apart.
+
+    JAX compiles once per padded input shape, so the first call of each
+    padded shape is recorded as compile time. With ``retime`` that first pair
+    is run once more so that every pair also gets a steady-state time.
+    """
+
+    def __init__(self, model, iters: int, retime: bool = True):
+        self.model = model
+        self.iters = iters
+        self.retime = retime
+        self.compile_s: dict[tuple[int, int], float] = {}
+        self.times: list[float] = []
+
+    def padded_shape(self, h: int, w: int) -> tuple[int, int]:
+        f = getattr(self.model, "padded_shape", None)
+        if callable(f):
+            ph, pw = f(h, w)
+            return int(ph), int(pw)
+        return -(-h // 32) * 32, -(-w // 32) * 32
+
+    def _predict(self, left: np.ndarray, right: np.ndarray, path) -> tuple[np.ndarray, float]:
+        t0 = time.perf_counter()
+        try:
+            disp = self.model.predict(left, right, iters=self.iters)
+        except ValueError as e:
+            raise CLIError(str(e), path) from None
+        disp = np.asarray(disp, dtype=np.float32)
+        if disp.ndim == 3 and disp.shape[0] == 1:
+            disp = disp[0]
+        return disp, time.perf_counter() - t0
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, path=None) -> tuple[np.ndarray, float]:
+        """Return ``(disp [H, W], seconds)``; without ``retime`` a first call's seconds include compiling."""
+        key = self.padded_shape(*left.shape[:2])
+        disp, dt = self._predict(left, right, path)
+        if key in self.compile_s:
+            self.times.append(dt)
+            return disp, dt
+        self.compile_s[key] = dt
+        if not self.retime:
+            return disp, dt
+        disp, dt = self._predict(left, right, path)
+        self.times.append(dt)
+        return disp, dt
+
+    def report(self) -> list[str]:
+        lines = [
+            f"compile (first call, {h}x{w} padded): {s:.2f} s" for (h, w), s in self.compile_s.items()
+        ]
+        if self.times:
+            lines.append(
+                f"time per pair, excluding compile: {np.mean(self.times):.3f} s "
+                f"(mean of {len(self.times)}, iters {self.iters})"
+            )
+        else:
+            lines.append("time per pair, excluding compile: n/a (only first calls were run)")
+        return lines
+
+
+# ---------------------------------------------------------------------------
+# model
+
+
+def _load_model(args) -> object:
+    ckpt = getattr(args, "checkpoint", None)
+    if ckpt is not None:
+        p = Path(ckpt)
+        if not p.exists():
+            raise CLIError("checkpoint not found", p)
+        if p.is_dir() and not any(p.iterdir()):
+            raise CLIError("checkpoint folder is empty", p)
+    try:
+        import ps_jax
+    except ImportError as e:  # pragma: no cover - packaging problem
+        raise CLIError(f"cannot import the model package: {e}") from None
+    load = getattr(ps_jax, "load_model", None)
+    if not callable(load):
+        raise CLIError("the installed ps_jax has no load_model()")
+    where = ckpt if ckpt is not None else "package default weights"
+    try:
+        model = load(
+            path=ckpt,
+            preset=getattr(args, "preset", None),
+            max_disp=getattr(args, "max_disp", None),
+            dtype=getattr(args, "dtype", "float32"),
+        )
+    except FileNotFoundError as e:
+        raise CLIError(e.strerror or str(e) or "file not found", e.filename or where) from None
+    except (KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as e:
+        # any loader failure (bad format, missing or mis-shaped keys) is a bad-input error
+        raise CLIError(f"cannot load checkpoint: {e}", where) from None
+    return model
+
+
+def _model_banner(model, dtype: str, iters: int) -> list[str]:
+    name = getattr(model, "name", "model")
+    trained = getattr(model, "trained", True)
+    max_disp = getattr(getattr(model, "config", None), "max_disp", None)
+    lines = [f"model: {name} (max_disp {max_disp}, dtype {dtype}, iters {iters})"]
+    if trained is False:
+        lines.append("note: running with UNTRAINED weights: the disparities and scores are meaningless")
+    return lines
+
+
+def _max_disp(model) -> float | None:
+    return getattr(getattr(model, "config", None), "max_disp", None)
+
+
+# ---------------------------------------------------------------------------
+# input resolution
+
+
+@dataclass
+class Pair:
+    name: str
+    left: Path
+    right: Path
+    gt: Path | None = None
+
+
+def _list_images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+
+
+def _expand(spec: str, what: str) -> list[Path]:
+    p = Path(spec)
+    if p.is_dir():
+        files = _list_images(p)
+        if not files:
+            raise CLIError(f"no {what} images in folder", p)
+        return files
+    if p.is_file():
+        return [p]
+    if glob.has_magic(spec):
+        files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
+        if not files:
+            raise CLIError(f"no {what} files match the pattern", spec)
+        return files
+    raise CLIError(f"{what} input not found", p)
+
+
+def _need_file(p: Path, what: str) -> Path:
+    if not p.is_file():
+        raise CLIError(f"{what} not found", p)
+    return p
+
+
+def _kitti_pairs(d: Path) -> list[Pair] | None:
+    for lname, rname in (("image_2", "image_3"), ("colored_0", "colored_1")):
+        if (d / lname).is_dir():
+            if not (d / rname).is_dir():
+                raise CLIError(f"{lname}/ has no matching {rname}/ folder", d / rname)
+            lefts = _list_images(d / lname)
+            if not lefts:
+                raise CLIError("no images in folder", d / lname)
+            pairs = []
+            for lp in lefts:
+                rp = d / rname / lp.name
+                if not rp.is_file():
+                    raise CLIError("right image missing for left image " + lp.name, rp)
+                pairs.append(Pair(lp.stem, lp, rp))
+            return pairs
+    return None
+
+
+def _scene_pair(d: Path) -> Pair:
+    return Pair(d.name, d / "im0.png", _need_file(d / "im1.png", "right image im1.png"))
+
+
+def _unique_names(pairs: list[Pair]) -> None:
+    names = [p.name for p in pairs]
+    if len(set(names)) == len(names):
+        return
+    # same stems in different folders: name by the path below the common parent
+    common = Path(os.path.commonpath([str(p.left.resolve().parent) for p in pairs]))
+    for p in pairs:
+        rel = p.left.resolve().relative_to(common).with_suffix("")
+        p.name = "_".join(rel.parts)
+    names = [p.name for p in pairs]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise CLIError(f"several inputs give the output name {dup!r}")
+
+
+def resolve_pairs(inputs: Sequence[str]) -> list[Pair]:
+    """Turn the positional inputs into named left/right pairs.
+
+    Accepts ``LEFT RIGHT`` files, two folders or glob patterns (paired in
+    sorted order), or one folder that is an ``im0.png/im1.png`` scene, holds
+    such scenes, or is a KITTI folder with ``image_2/image_3`` (or
+    ``colored_0/colored_1``).
+    """
+    if len(inputs) == 1:
+        d = Path(inputs[0])
+        if not d.exists():
+            raise CLIError("input not found", d)
+        if not d.is_dir():
+            raise CLIError("a single input must be a folder (scenes with im0.png/im1.png or KITTI image_2/image_3); "
+                           "give LEFT RIGHT for two files", d)
+        if (d / "im0.png").is_file():
+            pairs = [_scene_pair(d)]
+        else:
+            pairs = _kitti_pairs(d)
+            if pairs is None:
+                scenes = sorted(x for x in d.iterdir() if (x / "im0.png").is_file())
+                if not scenes:
+                    raise CLIError("no im0.png/im1.png scenes and no image_2/image_3 folders", d)
+                pairs = [_scene_pair(s) for s in scenes]
+    elif len(inputs) == 2:
+        lefts, rights = _expand(inputs[0], "left"), _expand(inputs[1], "right")
+        if len(lefts) != len(rights):
+            raise CLIError(f"{len(lefts)} left images but {len(rights)} right images", inputs[1])
+        pairs = [
+            Pair(lp.parent.name if lp.stem == "im0" and lp.parent.name else lp.stem, lp, rp)
+            for lp, rp in zip(lefts, rights)
+        ]
+    else:
+        raise CLIError(f"expected LEFT RIGHT or one folder, got {len(inputs)} inputs")
+    _unique_names(pairs)
+    return pairs
+
+
+def _attach_gt(pairs: list[Pair], spec: str) -> None:
+    p = Path(spec)
+    if len(pairs) == 1 and not p.is_dir() and not glob.has_magic(spec):
+        pairs[0].gt = _need_file(p, "ground truth")
+        return
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (".pfm", ".png", ".npy"))
+    else:
+        files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
+    if not files:
+        raise CLIError("no ground-truth files (.pfm, .png, .npy) found", spec)
+    if len(files) != len(pairs):
+        raise CLIError(f"{len(files)} ground-truth files for {len(pairs)} pairs", spec)
+    for pair, f in zip(pairs, files):
+        pair.gt = f
+
+
+def _read_pair(pair: Pair) -> tuple[np.ndarray, np.ndarray]:
+    left = io.read_image(pair.left)
+    right = io.read_image(pair.right)
+    if left.shape != right.shape:
+        raise CLIError(
+            f"left image is {left.shape[1]}x{left.shape[0]} but right image is {right.shape[1]}x{right.shape[0]}",
+            pair.right,
+        )
+    return left, right
+
+
+def _read_inputs(pair: Pair) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    left, right = _read_pair(pair)
+    if pair.gt is None:
+        return left, right, None
+    gt = io.read_disparity(pair.gt)
+    if gt[0].shape != left.shape[:2]:
+        raise CLIError(
+            f"ground truth is {gt[0].shape[1]}x{gt[0].shape[0]} but the images are "
+            f"{left.shape[1]}x{left.shape[0]}", pair.gt,
+        )
+    return left, right, gt
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise CLIError("output path exists and is not a folder", out)
+
+
+def _parse_formats(text: str) -> list[str]:
+    if text.strip().lower() == "none":
+        return []
+    fmts = [f.strip().lower() for f in text.split(",") if f.strip()]
+    for f in fmts:
+        if f not in FORMATS:
+            raise CLIError(f"unknown format {f!r}; use any of {', '.join(FORMATS)} or none")
+    return list(dict.fromkeys(fmts))
+
+
+def write_outputs(
+    out: Path, name: str, disp: np.ndarray, formats: Sequence[str], color: str,
+    gt: tuple[np.ndarray, np.ndarray] | None = None, threshold: float = 3.0, max_disp: float | None = None,
+) -> list[Path]:
+    """Write the requested files for one prediction ``disp [H, W]``; return their paths."""
+    written = []
+    targets = {"pfm": out / f"{name}.pfm", "png16": out / f"{name}_disp16.png", "npy": out / f"{name}.npy"}
+    writers = {"pfm": io.write_pfm, "png16": io.write_kitti_png, "npy": io.write_npy}
+    for f in formats:
+        writers[f](targets[f], disp)
+        written.append(targets[f])
+    if color != "none":
+        p = out / f"{name}_color.png"
+        io.write_png(p, io.colorize(disp, cmap=color))
+        written.append(p)
+    if gt is not None:
+        p = out / f"{name}_error.png"
+        io.write_png(p, io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
+        written.append(p)
+    return written
+
+
+# ---------------------------------------------------------------------------
+# subcommands
+
+
+def cmd_infer(args) -> int:
+    formats = _parse_formats(args.format)
+    out = Path(args.out)
+    _check_out_dir(out)
+    pairs = resolve_pairs(args.inputs)
+    if args.gt:
+        _attach_gt(pairs, args.gt)
+    # read the first pair before the (slow) model load so bad input fails fast
+    first = _read_inputs(pairs[0])
+    model = _load_model(args)
+    for line in _model_banner(model, args.dtype, args.iters):
+        print(line, flush=True)
+    max_disp = _max_disp(model)
+    runner = Runner(model, args.iters, retime=not args.no_retime)
+    bar = Progress(len(pairs), "infer")
+    acc = metrics_mod.MetricAccumulator(args.threshold, max_disp)
+    n_files = 0
+    try:
+        for i, pair in enumerate(pairs):
+            left, right, gt = first if i == 0 else _read_inputs(pair)
+            disp, _ = runner(left, right, pair.left)
+            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, max_disp))
+            if gt is not None:
+                r = acc.add(pair.name, disp, gt[0], gt[1])
+                if r.excluded:
+                    bar.print(f"{pair.name}: no valid ground-truth pixel")
+                else:
+                    bar.print(f"{pair.name}: EPE {r.epe:.3f} px, Bad-{args.threshold:g} {r.bad:.2f} %")
+            bar.update(pair.name)
+    finally:
+        bar.clear()
+    print(f"wrote {n_files} files for {len(pairs)} pair(s) to {out}")
+    if args.gt and len(pairs) > 1:
+        s = acc.summary()
+        if s.images:
+            print(f"mean over {s.images} image(s): EPE {s.epe:.3f} px, Bad-{args.threshold:g} {s.bad:.2f} %")
+    for line in runner.report():
+        print(line)
+    return 0
+
+
+def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Middlebury 2014 Motorcycle (4x down) from the scikit-image package files.
+
+    Returns
+    -------
+    left, right : np.ndarray
+        ``uint8 [500, 741, 3]``.
+    disp : np.ndarray
+        ``float32 [500, 741]``, +inf where unknown.
+    """
+    try:
+        from importlib.resources import files
+
+        base = files("skimage") / "data"
+    except ModuleNotFoundError:
+        raise CLIError("the demo pair ships with scikit-image, which is not installed (pip install scikit-image)") from None
+    paths = [Path(str(base / f)) for f in MOTORCYCLE]
+    for p in paths:
+        _need_file(p, "demo file")
+    left, right = io.read_image(paths[0]), io.read_image(paths[1])
+    try:
+        with np.load(paths[2], allow_pickle=False) as z:
+            disp = np.asarray(z[z.files[0]], dtype=np.float32)
+    except (ValueError, OSError, IndexError) as e:
+        raise CLIError(f"cannot read demo disparity: {e}", paths[2]) from None
+    return left, right, disp
+
+
+def cmd_demo(args) -> int:
+    out = Path(args.out)
+    _check_out_dir(out)
+    left, right, gt = load_motorcycle()
+    model = _load_model(args)
+    for line in _model_banner(model, args.dtype, args.iters):
+        print(line, flush=True)
+    max_disp = _max_disp(model)
+    runner = Runner(model, args.iters)
+    disp, _ = runner(left, right, "motorcycle")
+    valid = np.isfinite(gt).astype(np.float32)
+    threshold = 2.0
+    files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp)
+    r = metrics_mod.image_metrics(disp, gt, valid, threshold, max_disp, name="motorcycle")
+    h, w = left.shape[:2]
+    print(f"Motorcycle (Middlebury 2014, {w}x{h}, from scikit-image): "
+          f"{r.valid_pixels} valid GT pixels below max_disp {max_disp}")
+    if r.excluded:
+        print("EPE: n/a, Bad-2: n/a (no valid pixel)")
+    else:
+        print(f"EPE: {r.epe:.3f} px, Bad-2: {r.bad:.2f} %")
+    for line in runner.report():
+        print(line)
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def _parse_roots(values: Sequence[str], names: Sequence[str]) -> dict[str, Path]:
+    default = None
+    named = {}
+    for v in values:
+        key, sep, rest = v.partition("=")
+        if sep and not Path(v).exists():
+            try:
+                named[ds_mod.get_config(key).name] = Path(rest)
+            except ValueError as e:
+                raise CLIError(f"--root {v}: {e}") from None
+        else:
+            default = Path(v)
+    roots = {}
+    for n in names:
+        r = named.get(n, default)
+        if r is None:
+            raise CLIError(f"no --root given for {n} (use --root PATH or --root {n}=PATH)")
+        roots[n] = r
+    return roots
+
+
+_SUBMISSION_FOR = {"kitti": ("KITTI2012", "KITTI2015"), "middlebury": ("Middlebury",), "eth3d": ("ETH3D",)}
+
+
+def _finite_or_none(x):
+    return x if isinstance(x, (int, float)) and math.isfinite(x) else None
+
+
+def _fmt(x, nd: int) -> str:
+    return "n/a" if x is None else f"{x:.{nd}f}"
+
+
+def cmd_eval(args) -> int:
+    try:
+        names = [ds_mod.get_config(n.strip()).name for n in args.dataset.split(",") if n.strip()]
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    if not names:
+        raise CLIError("no dataset named")
+    if args.submission:
+        bad = [n for n in names if n not in _SUBMISSION_FOR[args.submission]]
+        if bad:
+            raise CLIError(f"--submission {args.submission} does not apply to {', '.join(bad)}")
+    out = Path(args.out) if args.out else None
+    if out is None and (args.save_pred or args.save_color or args.save_errormap or args.submission):
+        raise CLIError("--save-pred, --save-color, --save-errormap and --submission need --out")
+    if out is not None:
+        _check_out_dir(out)
+    roots = _parse_roots(args.root, names)
+    built = []
+    for n in names:
+        try:
+            built.append(ds_mod.build(n, roots[n], mask=args.mask, split=args.split))
+        except ds_mod.DatasetError:
+            raise
+        except ValueError as e:
+            raise CLIError(str(e), roots[n]) from None
+    # decode each dataset's first sample before the model load so bad files fail fast
+    firsts = [d[0] if len(d) else None for d in built]
+    model = _load_model(args)
+    for line in _model_banner(model, args.dtype, args.iters):
+        print(line, flush=True)
+    max_disp = _max_disp(model)
+    runner = Runner(model, args.iters, retime=not args.no_retime)
+    results = {}
+    rows = []
+    for n, dataset, first in zip(names, built, firsts):
+        cfg = ds_mod.get_config(n)
+        thr = args.threshold if args.threshold is not None else cfg.threshold
+        mask = (args.mask or cfg.mask) if cfg.mask else None
+        acc = metrics_mod.MetricAccumulator(thr, max_disp)
+        writer = None
+        if args.submission:
+            opts = {}
+            if args.submission == "middlebury":
+                opts = {"method": args.method, "split": args.split or "training",
+                        "resolution": cfg.kwargs.get("resolution", "H")}
+            writer = sub_mod.SubmissionWriter(args.submission, out / n / "submission", **opts)
+        entries = dataset.entries[: args.limit] if args.limit else dataset.entries
+        n_compile = len(runner.compile_s)
+        t_start = len(runner.times)
+        bar = Progress(len(entries), n)
+        try:
+            for i in range(len(entries)):
+                s = first if i == 0 else dataset[i]
+                disp, seconds = runner(s.left, s.right, entries[i].left)
+                row = {"dataset": n, "name": s.name, "epe": None, "bad": None, "valid_pixels": None,
+                       "excluded": None, "seconds": seconds}
+                if s.disp is not None:
+                    r = acc.add(s.name, disp, s.disp, s.valid)
+                    row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded)
+                    if r.excluded:
+                        bar.print(f"{n}/{s.name}: no valid pixel, excluded from the mean")
+                rows.append(row)
+                if out is not None:
+                    if args.save_pred:
+                        io.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
+                    if args.save_color:
+                        io.write_png(out / n / "color" / f"{s.name}.png", io.colorize(disp, cmap=args.color))
+                    if args.save_errormap and s.disp is not None:
+                        io.write_png(out / n / "errormap" / f"{s.name}.png",
+                                     io.error_map(disp, s.disp, s.valid, thr, max_disp=max_disp))
+                    if writer is not None:
+                        writer.add(s.name, disp, seconds)
+                bar.update(s.name)
+        finally:
+            bar.clear()
+        summ = acc.summary()
+        times = runner.times[t_start:]
+        if summ.images:
+            # the original's log line, for side-by-side comparison
+            print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}")
+        results[n] = {
+            "root": str(roots[n]),
+            "split": args.split,
+            "mask": mask,
+            "threshold": thr,
+            "max_disp": max_disp,
+            "images": len(entries),
+            "scored_images": summ.images,
+            "excluded": summ.excluded,
+            "epe": _finite_or_none(summ.epe),
+            "bad": _finite_or_none(summ.bad),
+            "seconds_per_image": float(np.mean(times)) if times else None,
+            "compile_seconds": {f"{h}x{w}": s for (h, w), s in list(runner.compile_s.items())[n_compile:]},
+        }
+    # markdown table
+    print()
+    print("| Dataset | Mask | Images | Excluded | EPE (px) | Bad (%) | Threshold (px) | s/image |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for n, r in results.items():
+        print(f"| {n} | {r['mask'] or 'n/a'} | {r['scored_images']}/{r['images']} | {len(r['excluded'])} | "
+              f"{_fmt(r['epe'], 3)} | {_fmt(r['bad'], 2)} | {r['threshold']:g} | {_fmt(r['seconds_per_image'], 3)} |")
+    print()
+    for line in runner.report():
+        print(line)
+    if out is not None:
+        summary = {
+            "model": {"name": getattr(model, "name", None), "checkpoint": args.checkpoint,
+                      "trained": getattr(model, "trained", None), "dtype": args.dtype, "max_disp": max_disp},
+            "iters": args.iters,
+            "datasets": results,
+        }
+        io.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        buf = _stdio.StringIO()
+        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds"]
+        w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: ("" if row[k] is None else row[k]) for k in cols})
+        io.write_text(out / "per_image.csv", buf.getvalue())
+        print(f"wrote {out / 'summary.json'} and {out / 'per_image.csv'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# parser and entry point
+
+
+def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
+    p.add_argument("--checkpoint", required=required, default=None,
+                   help="weights (.safetensors or converted folder); default: the package weights")
+    p.add_argument("--preset", default=None, help="model preset when the checkpoint does not imply one")
+    p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
+    p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
+    p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="PromptStereo stereo matching in JAX.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("infer", help="predict disparity for stereo pairs",
+                       description="Predict disparity for LEFT RIGHT files, two folders/globs, or one folder of "
+                                   "im0.png/im1.png scenes or a KITTI folder (image_2/image_3).")
+    p.add_argument("inputs", nargs="+", metavar="INPUT")
+    _model_args(p)
+    p.add_argument("--out", default="ps_jax_output", help="output folder (default ps_jax_output)")
+    p.add_argument("--format", default="pfm,png16", help="comma list of pfm, png16, npy, or none (default pfm,png16)")
+    p.add_argument("--color", choices=("jet", "turbo", "none"), default="jet", help="colour picture (default jet)")
+    p.add_argument("--gt", default=None, help="ground truth (.pfm/.png/.npy file, folder or glob) for error maps")
+    p.add_argument("--threshold", type=float, default=3.0, help="bad-pixel threshold for --gt (default 3)")
+    p.add_argument("--no-retime", action="store_true",
+                   help="do not rerun the first pair of each padded shape (its time then includes compilation)")
+    p.set_defaults(func=cmd_infer)
+
+    p = sub.add_parser("demo", help="run on the Middlebury Motorcycle pair shipped with scikit-image")
+    _model_args(p)
+    p.add_argument("--out", default="ps_jax_demo", help="output folder (default ps_jax_demo)")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("eval", help="evaluate on benchmark datasets (original protocol)",
+                       description="Datasets: " + ", ".join(ds_mod.EVAL_CONFIGS))
+    _model_args(p)
+    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS))
+    p.add_argument("--root", action="append", required=True,
+                   help="dataset root; repeat as NAME=PATH for different datasets")
+    p.add_argument("--mask", choices=("all", "noc"), default=None, help="override the default mask")
+    p.add_argument("--threshold", type=float, default=None, help="override the default bad-pixel threshold")
+    p.add_argument("--split", default=None, help="override the split (e.g. testing, test: no metrics)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N images of each dataset")
+    p.add_argument("--out", default=None, help="folder for summary.json, per_image.csv and saved pictures")
+    p.add_argument("--save-pred", action="store_true", help="save predictions as PFM")
+    p.add_argument("--save-color", action="store_true", help="save colour pictures")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.add_argument("--save-errormap", action="store_true", help="save bad-pixel pictures")
+    p.add_argument("--submission", choices=sub_mod.SUBMISSION_KINDS, default=None,
+                   help="also write benchmark submission files")
+    p.add_argument("--method", default="PromptStereo", help="method name in Middlebury file names")
+    p.add_argument("--no-retime", action="store_true",
+                   help="do not rerun the first image of each padded shape")
+    p.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ps-jax``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if getattr(args, "iters", 1) < 1:
+            raise CLIError("--iters must be at least 1")
+        return args.func(args) or 0
+    except CLIError as e:
+        print(f"{PROG}: error: {e.line()}", file=sys.stderr)
+        return 2
+    except (io.ImageReadError, ds_mod.DatasetError) as e:
+        print(f"{PROG}: error: {_one_line(e.problem)} ({e.path})", file=sys.stderr)
+        return 2
+    except OSError as e:
+        # e.g. an output folder that cannot be written
+        where = f" ({e.filename})" if e.filename else ""
+        print(f"{PROG}: error: {_one_line(e.strerror or e)}{where}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,449 @@
+"""Evaluation datasets: KITTI, Middlebury, ETH3D, DrivingStereo, Booster.
+
+Each loader only reads files (no resizing); reduced resolutions come from
+files that already exist at that size. A sample is
+``Sample(name, left, right, disp, valid)`` with ``left``/``right``
+``uint8 [H, W, 3]`` RGB and ``disp``/``valid`` ``float32 [H, W]`` (``valid``
+is 0/1). Splits without ground truth give ``disp = valid = None``.
+
+:data:`EVAL_CONFIGS` lists the evaluation settings of the original protocol
+(dataset, mask, Bad threshold); :func:`build` makes a dataset from a config
+name and a root folder.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, NamedTuple
+
+import numpy as np
+
+from . import io
+
+__all__ = [
+    "Sample",
+    "Entry",
+    "StereoDataset",
+    "DatasetError",
+    "kitti",
+    "middlebury",
+    "eth3d",
+    "driving_stereo",
+    "booster",
+    "EvalConfig",
+    "EVAL_CONFIGS",
+    "get_config",
+    "build",
+]
+
+
+class DatasetError(ValueError):
+    """A dataset folder that does not match the expected layout.
+
+    Attributes
+    ----------
+    problem : str
+        What is wrong.
+    path : str
+        The root or file concerned.
+    """
+
+    def __init__(self, problem: str, path: str | os.PathLike):
+        self.problem = problem
+        self.path = str(path)
+        super().__init__(f"{problem} ({self.path})")
+
+
+class Sample(NamedTuple):
+    """One stereo pair with its ground truth (``disp``/``valid`` None without GT)."""
+
+    name: str
+    left: np.ndarray
+    right: np.ndarray
+    disp: np.ndarray | None
+    valid: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class Entry:
+    """Files of one sample; ``gt``/``mask`` None where the split has no GT."""
+
+    name: str
+    left: Path
+    right: Path
+    gt: Path | None = None
+    mask: Path | None = None
+
+
+# A GT reader: entry -> (disp [H,W], valid [H,W]).
+GTReader = Callable[[Entry], "tuple[np.ndarray, np.ndarray]"]
+
+
+@dataclass
+class StereoDataset:
+    """A list of entries plus the ground-truth decoder of its benchmark.
+
+    Indexing reads files; iteration yields :class:`Sample` in entry order.
+    """
+
+    name: str
+    root: Path
+    entries: list[Entry]
+    read_gt: GTReader | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __getitem__(self, i: int) -> Sample:
+        e = self.entries[i]
+        left = io.read_image(e.left)
+        right = io.read_image(e.right)
+        if left.shape != right.shape:
+            raise DatasetError(
+                f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} "
+                "images differ in size",
+                e.right,
+            )
+        if e.gt is None or self.read_gt is None:
+            return Sample(e.name, left, right, None, None)
+        disp, valid = self.read_gt(e)
+        if disp.shape != left.shape[:2]:
+            raise DatasetError(
+                f"ground truth is {disp.shape[1]}x{disp.shape[0]} but the image is "
+                f"{left.shape[1]}x{left.shape[0]}",
+                e.gt,
+            )
+        return Sample(e.name, left, right, disp.astype(np.float32), valid.astype(np.float32))
+
+    def __iter__(self) -> Iterator[Sample]:
+        for i in range(len(self)):
+            yield self[i]
+
+
+# ---------------------------------------------------------------------------
+# helpers
+
+
+def _glob(root: Path, pattern: str) -> list[Path]:
+    # glob.escape keeps a root with [ ] * ? in its name literal
+    return sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(root)), pattern)))
+
+
+def _require(root: Path, pattern: str, files: list[Path]) -> list[Path]:
+    if not root.is_dir():
+        raise DatasetError(f"dataset root does not exist or is not a folder (looked for {pattern})", root)
+    if not files:
+        raise DatasetError(f"no files match {pattern}", root)
+    return files
+
+
+def _check_counts(root: Path, **lists: list[Path]) -> None:
+    counts = {k: len(v) for k, v in lists.items()}
+    if len(set(counts.values())) > 1:
+        detail = ", ".join(f"{k}: {n}" for k, n in counts.items())
+        raise DatasetError(f"file counts do not match ({detail})", root)
+
+
+def _check_keys(root: Path, what: str, a: list[str], b: list[str]) -> None:
+    for x, y in zip(a, b):
+        if x != y:
+            raise DatasetError(f"sorted {what} lists do not pair up: {x!r} vs {y!r}", root)
+
+
+def _check_mask_choice(mask: str) -> str:
+    if mask not in ("all", "noc"):
+        raise ValueError(f"mask must be 'all' or 'noc', got {mask!r}")
+    return mask
+
+
+def _middlebury_valid(mask_path: Path, disp: np.ndarray, mask: str) -> np.ndarray:
+    m = io.read_mask(mask_path)
+    if m.shape != disp.shape:
+        raise DatasetError(
+            f"mask is {m.shape[1]}x{m.shape[0]} but the disparity is {disp.shape[1]}x{disp.shape[0]}",
+            mask_path,
+        )
+    # 255 = non-occluded, 128 = occluded, 0 = no GT; +inf GT is unknown in both settings
+    keep = (m == 255) if mask == "noc" else (m > 0)
+    return (keep & np.isfinite(disp)).astype(np.float32)
+
+
+def _pfm_with_mask(mask: str) -> GTReader:
+    def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
+        disp = io.read_pfm(e.gt)
+        if disp.ndim != 2:
+            raise DatasetError("expected a single-channel PFM disparity", e.gt)
+        if e.mask is None or not e.mask.is_file():
+            raise DatasetError("mask0nocc.png is missing next to the disparity", e.mask or e.gt)
+        return disp, _middlebury_valid(e.mask, disp, mask)
+
+    return read
+
+
+def _png16(scale: float) -> GTReader:
+    def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
+        return io.read_kitti_png(e.gt, scale=scale)
+
+    return read
+
+
+# ---------------------------------------------------------------------------
+# loaders
+
+
+def kitti(root: str | os.PathLike, year: str = "2015", split: str = "training", mask: str = "all") -> StereoDataset:
+    """KITTI 2012 or 2015.
+
+    Layout under ``root``: ``2012/<split>/colored_0|colored_1/*_10.png`` with GT
+    ``2012/training/disp_occ|disp_noc/*_10.png``; ``2015/<split>/image_2|image_3``
+    with GT ``disp_occ_0|disp_noc_0``. GT is uint16 / 256, valid where > 0.
+    ``split="testing"`` has no GT. Names are the frame ids (``000000``).
+    """
+    root = Path(root)
+    _check_mask_choice(mask)
+    if year == "2012":
+        cams, gt_dir = ("colored_0", "colored_1"), ("disp_occ" if mask == "all" else "disp_noc")
+    elif year == "2015":
+        cams, gt_dir = ("image_2", "image_3"), ("disp_occ_0" if mask == "all" else "disp_noc_0")
+    else:
+        raise ValueError(f"KITTI year must be '2012' or '2015', got {year!r}")
+    lp = f"{year}/{split}/{cams[0]}/*_10.png"
+    rp = f"{year}/{split}/{cams[1]}/*_10.png"
+    left = _require(root, lp, _glob(root, lp))
+    right = _glob(root, rp)
+    names = [p.name[: -len("_10.png")] for p in left]
+    has_gt = split == "training"
+    if has_gt:
+        gp = f"{year}/{split}/{gt_dir}/*_10.png"
+        gts = _require(root, gp, _glob(root, gp))
+        _check_counts(root, left=left, right=right, disparity=gts)
+        _check_keys(root, "left/disparity", [p.name for p in left], [p.name for p in gts])
+    else:
+        _check_counts(root, left=left, right=right)
+        gts = [None] * len(left)
+    _check_keys(root, "left/right", [p.name for p in left], [p.name for p in right])
+    entries = [Entry(n, l, r, g) for n, l, r, g in zip(names, left, right, gts)]
+    return StereoDataset(f"KITTI{year}", root, entries, _png16(256.0) if has_gt else None)
+
+
+def middlebury(
+    root: str | os.PathLike,
+    year: str = "MiddEval3",
+    resolution: str = "H",
+    split: str = "training",
+    mask: str = "noc",
+) -> StereoDataset:
+    """Middlebury MiddEval3 (F/H/Q) or Middlebury 2021.
+
+    MiddEval3: ``MiddEval3/<split><res>/<Scene>/im0.png, im1.png, disp0GT.pfm,
+    mask0nocc.png``. 2021: ``2021/data/<scene>/im0.png, im1.png, disp0.pfm,
+    mask0nocc.png`` (the masks are distributed separately). ``mask="noc"``:
+    mask == 255, ``"all"``: mask > 0; +inf GT is never valid. MiddEval3
+    ``split="test"`` has no GT. Names are the scene folder names.
+    """
+    root = Path(root)
+    _check_mask_choice(mask)
+    if year == "MiddEval3":
+        if resolution not in ("F", "H", "Q"):
+            raise ValueError(f"MiddEval3 resolution must be F, H or Q, got {resolution!r}")
+        base, gt_name = f"MiddEval3/{split}{resolution}", "disp0GT.pfm"
+        has_gt = split == "training"
+    elif year == "2021":
+        base, gt_name, has_gt = "2021/data", "disp0.pfm", True
+    else:
+        raise ValueError(f"Middlebury year must be 'MiddEval3' or '2021', got {year!r}")
+    lp, rp, gp = f"{base}/*/im0.png", f"{base}/*/im1.png", f"{base}/*/{gt_name}"
+    left = _require(root, lp, _glob(root, lp))
+    right = _glob(root, rp)
+    names = [p.parent.name for p in left]
+    _check_keys(root, "left/right", names, [p.parent.name for p in right])
+    if has_gt:
+        gts = _glob(root, gp)
+        _check_counts(root, left=left, right=right, disparity=gts)
+        _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
+        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png") for n, l, r, g in zip(names, left, right, gts)]
+    else:
+        _check_counts(root, left=left, right=right)
+        entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
+    label = f"Middlebury{year}{resolution if year == 'MiddEval3' else ''}"
+    return StereoDataset(label, root, entries, _pfm_with_mask(mask) if has_gt else None)
+
+
+def eth3d(root: str | os.PathLike, split: str = "training", mask: str = "noc") -> StereoDataset:
+    """ETH3D low-res two-view.
+
+    Layout: ``two_view_<split>/<scene>/im0.png, im1.png``; GT in
+    ``two_view_training_gt/<scene>/disp0GT.pfm`` and ``mask0nocc.png``
+    (same mask codes as Middlebury). ``split="test"`` has no GT.
+    Names are the scene folder names.
+    """
+    root = Path(root)
+    _check_mask_choice(mask)
+    lp, rp = f"two_view_{split}/*/im0.png", f"two_view_{split}/*/im1.png"
+    left = _require(root, lp, _glob(root, lp))
+    right = _glob(root, rp)
+    names = [p.parent.name for p in left]
+    _check_keys(root, "left/right", names, [p.parent.name for p in right])
+    if split == "training":
+        gp = "two_view_training_gt/*/disp0GT.pfm"
+        gts = _glob(root, gp)
+        _check_counts(root, left=left, right=right, disparity=gts)
+        _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
+        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png") for n, l, r, g in zip(names, left, right, gts)]
+        reader = _pfm_with_mask(mask)
+    else:
+        _check_counts(root, left=left, right=right)
+        entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
+        reader = None
+    return StereoDataset("ETH3D", root, entries, reader)
+
+
+DRIVINGSTEREO_WEATHERS = ("cloudy", "foggy", "rainy", "sunny")
+
+
+def driving_stereo(root: str | os.PathLike, weather: str = "cloudy", resolution: str = "H") -> StereoDataset:
+    """DrivingStereo weather subsets.
+
+    Layout: ``<weather>/left-image-<size>-size/*.jpg``, ``right-image-...``,
+    ``disparity-map-<size>-size/*.png`` with ``<size>`` ``half`` (``"H"``,
+    uint16 / 256) or ``full`` (``"F"``, uint16 / 128); the divisor follows
+    ``resolution``, never the path text. Valid where > 0. Names are file stems.
+    """
+    root = Path(root)
+    if weather not in DRIVINGSTEREO_WEATHERS:
+        raise ValueError(f"DrivingStereo weather must be one of {DRIVINGSTEREO_WEATHERS}, got {weather!r}")
+    sizes = {"H": ("half", 256.0), "F": ("full", 128.0)}
+    if resolution not in sizes:
+        raise ValueError(f"DrivingStereo resolution must be 'H' or 'F', got {resolution!r}")
+    size, scale = sizes[resolution]
+    lp = f"{weather}/left-image-{size}-size/*.jpg"
+    rp = f"{weather}/right-image-{size}-size/*.jpg"
+    gp = f"{weather}/disparity-map-{size}-size/*.png"
+    left = _require(root, lp, _glob(root, lp))
+    right, gts = _glob(root, rp), _glob(root, gp)
+    _check_counts(root, left=left, right=right, disparity=gts)
+    names = [p.stem for p in left]
+    _check_keys(root, "left/right", names, [p.stem for p in right])
+    _check_keys(root, "left/disparity", names, [p.stem for p in gts])
+    entries = [Entry(n, l, r, g) for n, l, r, g in zip(names, left, right, gts)]
+    return StereoDataset(f"DrivingStereo{weather.capitalize()}", root, entries, _png16(scale))
+
+
+def _booster_gt(e: Entry) -> tuple[np.ndarray, np.ndarray]:
+    disp, _ = io.read_disparity(e.gt)
+    if e.mask is None or not e.mask.is_file():
+        raise DatasetError("mask_00.png is missing next to disp_00.npy", e.mask or e.gt)
+    m = io.read_mask(e.mask)
+    if m.shape != disp.shape:
+        raise DatasetError(
+            f"mask is {m.shape[1]}x{m.shape[0]} but the disparity is {disp.shape[1]}x{disp.shape[0]}", e.mask
+        )
+    # validity comes from the mask only, as in the original protocol
+    return disp, (m > 0).astype(np.float32)
+
+
+def booster(root: str | os.PathLike, split: str = "train", light: str = "balanced") -> StereoDataset:
+    """Booster at whatever resolution lives under ``root`` (quarter for BoosterQ).
+
+    Layout: ``<split>/<light>/<scene>/camera_00/*.png`` (left),
+    ``camera_02/*.png`` (right), one ``disp_00.npy`` and ``mask_00.png`` per
+    scene shared by all its image pairs; valid where mask > 0.
+    Names are ``<scene>/<image stem>``.
+    """
+    root = Path(root)
+    lp = f"{split}/{light}/*/camera_00/*.png"
+    rp = f"{split}/{light}/*/camera_02/*.png"
+    left = _require(root, lp, _glob(root, lp))
+    right = _glob(root, rp)
+    _check_counts(root, left=left, right=right)
+    names = [f"{p.parent.parent.name}/{p.stem}" for p in left]
+    _check_keys(root, "left/right", names, [f"{p.parent.parent.name}/{p.stem}" for p in right])
+    entries = []
+    for n, l, r in zip(names, left, right):
+        scene = l.parent.parent
+        gt = scene / "disp_00.npy"
+        if not gt.is_file():
+            raise DatasetError("scene has no disp_00.npy", gt)
+        entries.append(Entry(n, l, r, gt, scene / "mask_00.png"))
+    return StereoDataset("Booster", root, entries, _booster_gt)
+
+
+# ---------------------------------------------------------------------------
+# evaluation registry
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation setting of the original protocol.
+
+    ``mask`` is None for datasets whose validity has no all/noc switch.
+    ``root`` describes the folder :func:`build` expects.
+    """
+
+    name: str
+    loader: Callable[..., StereoDataset]
+    kwargs: dict
+    threshold: float
+    mask: str | None
+    root: str
+
+
+EVAL_CONFIGS: dict[str, EvalConfig] = {
+    c.name: c
+    for c in [
+        EvalConfig("KITTI2012", kitti, {"year": "2012"}, 3.0, "all", "KITTI root holding 2012/"),
+        EvalConfig("KITTI2015", kitti, {"year": "2015"}, 3.0, "all", "KITTI root holding 2015/"),
+        EvalConfig(
+            "Middlebury", middlebury, {"year": "MiddEval3", "resolution": "H"}, 2.0, "noc",
+            "Middlebury root holding MiddEval3/",
+        ),
+        EvalConfig("Middlebury2021", middlebury, {"year": "2021"}, 2.0, "noc", "Middlebury root holding 2021/"),
+        EvalConfig("ETH3D", eth3d, {}, 1.0, "noc", "ETH3D root holding two_view_training/"),
+        *[
+            EvalConfig(
+                f"DrivingStereo{w.capitalize()}", driving_stereo, {"weather": w, "resolution": "H"}, 3.0, None,
+                f"DrivingStereo root holding {w}/",
+            )
+            for w in DRIVINGSTEREO_WEATHERS
+        ],
+        EvalConfig("BoosterQ", booster, {"split": "train", "light": "balanced"}, 2.0, None,
+                   "quarter-resolution Booster root holding train/"),
+    ]
+}
+
+
+def get_config(name: str) -> EvalConfig:
+    """Look up an evaluation config by name (case-insensitive)."""
+    by_lower = {k.lower(): v for k, v in EVAL_CONFIGS.items()}
+    try:
+        return by_lower[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown dataset {name!r}; choose from {', '.join(EVAL_CONFIGS)}") from None
+
+
+def build(name: str, root: str | os.PathLike, mask: str | None = None, split: str | None = None) -> StereoDataset:
+    """Make the dataset of evaluation config ``name`` under ``root``.
+
+    Parameters
+    ----------
+    mask : {"all", "noc"}, optional
+        Overrides the config's mask where the dataset has the switch
+        (KITTI, Middlebury, ETH3D); ignored otherwise.
+    split : str, optional
+        Overrides the split (e.g. ``"testing"`` for KITTI, ``"test"`` for
+        MiddEval3/ETH3D), giving samples without GT.
+    """
+    cfg = get_config(name)
+    kwargs = dict(cfg.kwargs)
+    if cfg.mask is not None:
+        kwargs["mask"] = mask or cfg.mask
+    if split is not None:
+        if cfg.loader is driving_stereo:
+            raise ValueError(f"{cfg.name} has no split option")
+        kwargs["split"] = split
+    ds = cfg.loader(root, **kwargs)
+    ds.name = cfg.name
+    return ds

@@ -1,0 +1,490 @@
+"""Image and disparity file formats.
+
+Readers return NumPy arrays in the conventions of the evaluation pipeline:
+images are ``uint8 [H, W, 3]`` RGB, disparities ``float32 [H, W]`` in pixels
+(left view). Every writer goes through :func:`atomic_write`, so a file on disk
+is either complete or absent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Iterator
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "ImageReadError",
+    "read_image",
+    "read_mask",
+    "read_pfm",
+    "write_pfm",
+    "read_kitti_png",
+    "write_kitti_png",
+    "read_disparity",
+    "write_npy",
+    "write_png",
+    "write_text",
+    "atomic_write",
+    "colorize",
+    "error_map",
+    "ERROR_COLORS",
+]
+
+
+class ImageReadError(ValueError):
+    """A file that is missing, unreadable or not in the expected format.
+
+    Attributes
+    ----------
+    problem : str
+        What went wrong, without the path.
+    path : str
+        The offending file.
+    """
+
+    def __init__(self, problem: str, path: str | os.PathLike):
+        self.problem = problem
+        self.path = str(path)
+        super().__init__(f"{problem} ({self.path})")
+
+
+# ---------------------------------------------------------------------------
+# atomic writing
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it; restore immediately.
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterator[IO]:
+    """Open a temporary file next to ``path``; move it into place on success.
+
+    The parent folder is created if needed. On any exception (including
+    KeyboardInterrupt) the temporary file is removed and ``path`` is left as it
+    was before the call.
+
+    Parameters
+    ----------
+    path : path-like
+        Final destination.
+    mode : str
+        ``"wb"`` or ``"w"`` (text; ``kwargs`` such as ``newline`` go to ``open``).
+    """
+    if "r" in mode or "a" in mode or "+" in mode:
+        raise ValueError(f"atomic_write only supports write modes, got {mode!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
+            f.flush()
+        # mkstemp creates 0600 files; give the result ordinary permissions.
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_write(path, "wb") as f:
+        f.write(data)
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write a text file atomically (UTF-8, ``\\n`` line ends)."""
+    with atomic_write(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(text)
+
+
+# ---------------------------------------------------------------------------
+# images
+
+
+def _read_bytes(path: str | os.PathLike) -> bytes:
+    p = Path(path)
+    try:
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise ImageReadError("file not found", p) from None
+    except IsADirectoryError:
+        raise ImageReadError("is a folder, not a file", p) from None
+    except PermissionError:
+        raise ImageReadError("permission denied", p) from None
+    except OSError as e:
+        raise ImageReadError(f"cannot read file: {e.strerror or e}", p) from None
+
+
+def _decode(path: str | os.PathLike, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    data = _read_bytes(path)
+    if not data:
+        raise ImageReadError("empty file", path)
+    # imdecode on bytes avoids cv2.imread's silent None and its non-ASCII path issues.
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if img is None or img.size == 0:
+        raise ImageReadError("cannot decode image", path)
+    return img
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image as RGB.
+
+    Gray images are tiled to 3 channels, alpha is dropped, 16-bit images are
+    scaled to 0..255 (``round(v / 257)``).
+
+    Returns
+    -------
+    np.ndarray
+        ``uint8 [H, W, 3]``, RGB order.
+
+    Raises
+    ------
+    ImageReadError
+        Missing, unreadable or undecodable file (message names the path).
+    """
+    img = _decode(path)
+    if img.dtype == np.uint16:
+        img = np.round(img.astype(np.float32) / 257.0).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ImageReadError(f"unsupported pixel type {img.dtype} (expected 8 or 16 bit)", path)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    c = img.shape[2]
+    if c == 1:
+        rgb = np.repeat(img, 3, axis=2)
+    elif c == 2:
+        # gray + alpha
+        rgb = np.repeat(img[:, :, :1], 3, axis=2)
+    elif c in (3, 4):
+        rgb = img[:, :, 2::-1]  # cv2 decodes BGR(A); reverse the first three
+    else:
+        raise ImageReadError(f"unsupported channel count {c}", path)
+    return np.ascontiguousarray(rgb)
+
+
+def read_mask(path: str | os.PathLike) -> np.ndarray:
+    """Read an 8/16-bit mask image.
+
+    Returns
+    -------
+    np.ndarray
+        ``[H, W]`` integer array as stored (first channel if the file has colour).
+    """
+    m = _decode(path)
+    if m.ndim == 3:
+        m = m[:, :, 0]
+    return m
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Write a PNG atomically.
+
+    Parameters
+    ----------
+    image : np.ndarray
+        ``uint8 [H, W, 3]`` RGB, ``[H, W, 4]`` RGBA, or ``uint8/uint16 [H, W]`` gray.
+    """
+    a = np.asarray(image)
+    if a.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"write_png needs uint8 or uint16 data, got {a.dtype}")
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = a[:, :, ::-1]
+    elif a.ndim == 3 and a.shape[2] == 4:
+        a = a[:, :, [2, 1, 0, 3]]
+    elif a.ndim != 2:
+        raise ValueError(f"write_png needs [H,W], [H,W,3] or [H,W,4], got shape {a.shape}")
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(a))
+    if not ok:
+        raise ValueError(f"PNG encoding failed ({path})")
+    _write_bytes(path, buf.tobytes())
+
+
+# ---------------------------------------------------------------------------
+# PFM
+
+
+def read_pfm(path: str | os.PathLike) -> np.ndarray:
+    """Read a PFM file.
+
+    The sign of the scale selects the byte order (negative = little-endian);
+    rows are flipped because PFM stores the bottom row first.
+
+    Returns
+    -------
+    np.ndarray
+        ``float32 [H, W]`` for ``Pf``, ``float32 [H, W, 3]`` for ``PF``.
+    """
+    data = _read_bytes(path)
+    # Header: magic, width, height, scale, separated by whitespace; one
+    # whitespace byte ends the header.
+    tokens: list[bytes] = []
+    pos = 0
+    n = len(data)
+    while len(tokens) < 4:
+        while pos < n and data[pos : pos + 1].isspace():
+            pos += 1
+        if pos < n and data[pos : pos + 1] == b"#" and tokens:
+            while pos < n and data[pos : pos + 1] not in (b"\n", b"\r"):
+                pos += 1
+            continue
+        start = pos
+        while pos < n and not data[pos : pos + 1].isspace():
+            pos += 1
+        if start == pos:
+            raise ImageReadError("truncated PFM header", path)
+        tokens.append(data[start:pos])
+        if len(tokens) == 1 and tokens[0] not in (b"Pf", b"PF"):
+            raise ImageReadError("not a PFM file (magic must be 'Pf' or 'PF')", path)
+    if data[pos : pos + 2] == b"\r\n":
+        pos += 2
+    else:
+        pos += 1
+    try:
+        w, h = int(tokens[1]), int(tokens[2])
+        scale = float(tokens[3])
+    except ValueError:
+        raise ImageReadError("malformed PFM header", path) from None
+    if w <= 0 or h <= 0 or scale == 0 or not np.isfinite(scale):
+        raise ImageReadError(f"invalid PFM header (size {w}x{h}, scale {scale})", path)
+    c = 3 if tokens[0] == b"PF" else 1
+    count = w * h * c
+    if n - pos < 4 * count:
+        raise ImageReadError(
+            f"truncated PFM data ({n - pos} bytes for {w}x{h}x{c} floats)", path
+        )
+    dtype = "<f4" if scale < 0 else ">f4"
+    a = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+    a = a.reshape((h, w, 3) if c == 3 else (h, w))
+    return np.ascontiguousarray(a[::-1]).astype(np.float32, copy=False)
+
+
+def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
+    """Write ``float32 [H, W]`` or ``[H, W, 3]`` as little-endian PFM (scale -1)."""
+    a = np.asarray(array, dtype=np.float32)
+    if a.ndim == 2:
+        magic = b"Pf"
+    elif a.ndim == 3 and a.shape[2] == 3:
+        magic = b"PF"
+    else:
+        raise ValueError(f"write_pfm needs [H,W] or [H,W,3], got shape {a.shape}")
+    h, w = a.shape[:2]
+    header = magic + b"\n" + f"{w} {h}\n".encode() + b"-1.0\n"
+    body = np.ascontiguousarray(a[::-1]).astype("<f4").tobytes()
+    _write_bytes(path, header + body)
+
+
+# ---------------------------------------------------------------------------
+# KITTI 16-bit PNG, npy
+
+
+def read_kitti_png(path: str | os.PathLike, scale: float = 256.0) -> tuple[np.ndarray, np.ndarray]:
+    """Read a 16-bit disparity PNG (KITTI, DrivingStereo).
+
+    Returns
+    -------
+    disp : np.ndarray
+        ``float32 [H, W]``, stored value / ``scale``.
+    valid : np.ndarray
+        ``float32 [H, W]``, 1 where ``disp > 0`` (0 is the "no GT" code).
+    """
+    raw = _decode(path)
+    if raw.ndim != 2:
+        raise ImageReadError(f"expected a single-channel disparity PNG, got {raw.shape[2]} channels", path)
+    if raw.dtype not in (np.uint16, np.uint8):
+        raise ImageReadError(f"unsupported disparity PNG type {raw.dtype}", path)
+    disp = raw.astype(np.float32) / np.float32(scale)
+    valid = (disp > 0).astype(np.float32)
+    return disp, valid
+
+
+def write_kitti_png(
+    path: str | os.PathLike, disp: np.ndarray, valid: np.ndarray | None = None, scale: float = 256.0
+) -> None:
+    """Write ``float [H, W]`` disparity as a 16-bit PNG, value ``round(d * scale)``.
+
+    Finite values are clipped to ``[1, 65535]`` so a dense prediction never
+    turns into the "invalid" code 0; non-finite pixels and pixels where
+    ``valid < 0.5`` are written as 0.
+    """
+    d = np.asarray(disp, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"write_kitti_png needs [H,W], got shape {d.shape}")
+    keep = np.isfinite(d)
+    if valid is not None:
+        keep &= np.asarray(valid) >= 0.5
+    v = np.clip(np.round(np.where(keep, d, 0.0) * scale), 1, 65535)
+    v = np.where(keep, v, 0).astype(np.uint16)
+    write_png(path, v)
+
+
+def write_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    """Write an array as ``.npy`` atomically."""
+    with atomic_write(path, "wb") as f:
+        np.save(f, np.asarray(array), allow_pickle=False)
+
+
+def read_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a disparity file by extension: ``.pfm``, 16-bit ``.png`` (/256) or ``.npy``.
+
+    Returns
+    -------
+    disp, valid : np.ndarray
+        ``float32 [H, W]`` each; valid is 1 where the value is finite (PFM,
+        npy) or non-zero (PNG).
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix == ".pfm":
+        d = read_pfm(path)
+        if d.ndim != 2:
+            raise ImageReadError("expected a single-channel PFM", path)
+        return d, np.isfinite(d).astype(np.float32)
+    if suffix == ".png":
+        return read_kitti_png(path)
+    if suffix == ".npy":
+        _read_bytes(path)  # uniform "not found" errors
+        try:
+            d = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise ImageReadError(f"cannot read npy: {e}", path) from None
+        d = np.squeeze(np.asarray(d, dtype=np.float32))
+        if d.ndim != 2:
+            raise ImageReadError(f"expected a 2-D disparity array, got shape {d.shape}", path)
+        return d, np.isfinite(d).astype(np.float32)
+    raise ImageReadError("unknown disparity format (use .pfm, .png or .npy)", path)
+
+
+# ---------------------------------------------------------------------------
+# pictures
+
+# matplotlib's 'jet' breakpoints (x, value) per channel; 256-entry table below.
+_JET_SEGMENTS = (
+    ((0.0, 0.0), (0.35, 0.0), (0.66, 1.0), (0.89, 1.0), (1.0, 0.5)),
+    ((0.0, 0.0), (0.125, 0.0), (0.375, 1.0), (0.64, 1.0), (0.91, 0.0), (1.0, 0.0)),
+    ((0.0, 0.5), (0.11, 1.0), (0.34, 1.0), (0.65, 0.0), (1.0, 0.0)),
+)
+
+
+def _jet_lut() -> np.ndarray:
+    x = np.linspace(0.0, 1.0, 256)
+    chans = [np.interp(x, [p[0] for p in seg], [p[1] for p in seg]) for seg in _JET_SEGMENTS]
+    # float -> byte by truncation, as an 8-bit RGBA export of the colormap does
+    return (np.stack(chans, axis=1) * 255.0).astype(np.uint8)
+
+
+_JET = _jet_lut()
+
+
+def colorize(
+    disp: np.ndarray,
+    cmap: str = "jet",
+    vmin: float | None = None,
+    vmax: float | None = None,
+    invalid: np.ndarray | None = None,
+) -> np.ndarray:
+    """Colour a disparity map.
+
+    Parameters
+    ----------
+    disp : np.ndarray
+        ``[H, W]`` disparity.
+    cmap : {"jet", "turbo"}
+        ``jet`` follows matplotlib's 256-colour table (the upstream demo);
+        ``turbo`` uses OpenCV's table.
+    vmin, vmax : float, optional
+        Colour range; default the min/max of the finite, non-masked pixels.
+    invalid : np.ndarray, optional
+        ``bool [H, W]``; True pixels are painted black. Non-finite pixels are
+        always black.
+
+    Returns
+    -------
+    np.ndarray
+        ``uint8 [H, W, 3]`` RGB.
+    """
+    d = np.asarray(disp, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"colorize needs [H,W], got shape {d.shape}")
+    bad = ~np.isfinite(d)
+    if invalid is not None:
+        inv = np.asarray(invalid, dtype=bool)
+        if inv.shape != d.shape:
+            raise ValueError(f"invalid mask shape {inv.shape} != disparity shape {d.shape}")
+        bad |= inv
+    good = d[~bad]
+    lo = float(vmin) if vmin is not None else (float(good.min()) if good.size else 0.0)
+    hi = float(vmax) if vmax is not None else (float(good.max()) if good.size else 1.0)
+    # an empty range maps everything to the bottom colour
+    t = (d - lo) / (hi - lo) if hi > lo else np.zeros_like(d)
+    t = np.clip(np.where(bad, 0.0, t), 0.0, 1.0)
+    if cmap == "jet":
+        idx = np.minimum((t * 256.0).astype(np.int64), 255)
+        rgb = _JET[idx]
+    elif cmap == "turbo":
+        u8 = np.minimum((t * 256.0).astype(np.int64), 255).astype(np.uint8)
+        rgb = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)[:, :, ::-1]
+    else:
+        raise ValueError(f"unknown colormap {cmap!r} (use 'jet' or 'turbo')")
+    rgb = np.ascontiguousarray(rgb)
+    rgb[bad] = 0
+    return rgb
+
+
+#: Colours of :func:`error_map` (RGB).
+ERROR_COLORS = {
+    "outlier": (255, 255, 255),  # |pred - gt| > threshold inside the mask (white, as upstream)
+    "good": (0, 0, 0),  # within threshold (black, as upstream)
+    "no_gt": (0, 0, 128),  # outside the evaluation mask (navy; upstream paints it black)
+}
+
+
+def error_map(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    valid: np.ndarray,
+    threshold: float,
+    max_disp: float | None = None,
+) -> np.ndarray:
+    """Bad-pixel picture.
+
+    The mask is ``(valid >= 0.5) & (gt < max_disp)`` (``max_disp`` None: no
+    upper bound, but non-finite GT is always outside). Inside the mask a pixel
+    is an outlier when ``|pred - gt| > threshold`` or the prediction is not
+    finite. Colours are in :data:`ERROR_COLORS`: white outlier, black good,
+    navy no ground truth.
+
+    Parameters
+    ----------
+    pred, gt, valid : np.ndarray
+        ``[H, W]`` each.
+
+    Returns
+    -------
+    np.ndarray
+        ``uint8 [H, W, 3]`` RGB.
+    """
+    p = np.asarray(pred, dtype=np.float64)
+    g = np.asarray(gt, dtype=np.float64)
+    v = np.asarray(valid)
+    if not (p.shape == g.shape == v.shape) or p.ndim != 2:
+        raise ValueError(f"error_map needs equal [H,W] shapes, got {p.shape}, {g.shape}, {v.shape}")
+    mask = (v >= 0.5) & np.isfinite(g)
+    if max_disp is not None:
+        mask &= g < max_disp
+    with np.errstate(invalid="ignore"):
+        out = ~(np.abs(p - g) <= threshold)  # NaN/inf predictions count as outliers
+    img = np.empty(p.shape + (3,), np.uint8)
+    img[:] = ERROR_COLORS["no_gt"]
+    img[mask & ~out] = ERROR_COLORS["good"]
+    img[mask & out] = ERROR_COLORS["outlier"]
+    return img

@@ -1,0 +1,131 @@
+"""Evaluation metrics of the original protocol.
+
+Per image: mask ``(valid >= 0.5) & (gt < max_disp)``, ``epe = |pred - gt|``,
+``bad = epe > threshold`` (strict); ``EPE_img = mean(epe[mask])`` and
+``Bad_img = 100 * mean(bad[mask])``. Across images: the plain mean of the
+per-image values (not pooled over pixels). An image with no valid pixel is
+reported and left out of the means.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = ["ImageResult", "Summary", "eval_mask", "image_metrics", "MetricAccumulator"]
+
+
+@dataclass(frozen=True)
+class ImageResult:
+    """Metrics of one image; ``epe``/``bad`` are None when ``valid_pixels == 0``."""
+
+    name: str
+    epe: float | None
+    bad: float | None
+    valid_pixels: int
+
+    @property
+    def excluded(self) -> bool:
+        return self.valid_pixels == 0
+
+
+def eval_mask(gt: np.ndarray, valid: np.ndarray, max_disp: float | None = None) -> np.ndarray:
+    """``bool [H, W]``: ``valid >= 0.5`` and, if ``max_disp`` is set, ``gt < max_disp``."""
+    m = np.asarray(valid) >= 0.5
+    if max_disp is not None:
+        m &= np.asarray(gt) < max_disp
+    return m
+
+
+def image_metrics(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    valid: np.ndarray,
+    threshold: float,
+    max_disp: float | None = None,
+    name: str = "",
+) -> ImageResult:
+    """EPE and Bad (percent) of one image.
+
+    Parameters
+    ----------
+    pred, gt, valid : np.ndarray
+        ``[H, W]`` each (a leading singleton axis is accepted).
+
+    Notes
+    -----
+    A non-finite prediction inside the mask counts as infinite error and as
+    an outlier, so it is visible in the result instead of being hidden by NaN
+    comparisons.
+    """
+    p = np.squeeze(np.asarray(pred, dtype=np.float64))
+    g = np.squeeze(np.asarray(gt, dtype=np.float64))
+    v = np.squeeze(np.asarray(valid))
+    if not (p.shape == g.shape == v.shape):
+        raise ValueError(f"shape mismatch: pred {p.shape}, gt {g.shape}, valid {v.shape}")
+    m = eval_mask(g, v, max_disp)
+    n = int(m.sum())
+    if n == 0:
+        return ImageResult(name, None, None, 0)
+    e = np.abs(p[m] - g[m])
+    e = np.where(np.isnan(e), np.inf, e)
+    epe = float(e.mean())
+    bad = 100.0 * float((e > threshold).mean())
+    return ImageResult(name, epe, bad, n)
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Means over the images that had valid pixels."""
+
+    epe: float | None
+    bad: float | None
+    images: int
+    excluded: list[str]
+    threshold: float
+    max_disp: float | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class MetricAccumulator:
+    """Collect per-image metrics and average them over images.
+
+    Parameters
+    ----------
+    threshold : float
+        Bad-pixel threshold in px (strictly greater counts as bad).
+    max_disp : float, optional
+        GT at or above this value is left out; None keeps all valid pixels.
+    """
+
+    def __init__(self, threshold: float, max_disp: float | None = None):
+        self.threshold = float(threshold)
+        self.max_disp = max_disp
+        self.results: list[ImageResult] = []
+
+    def add(self, name: str, pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> ImageResult:
+        """Score one image, remember and return its result."""
+        r = image_metrics(pred, gt, valid, self.threshold, self.max_disp, name=name)
+        self.results.append(r)
+        return r
+
+    def rows(self) -> list[dict]:
+        """Per-image rows ``{name, epe, bad, valid_pixels, excluded}`` for a CSV."""
+        return [dict(asdict(r), excluded=r.excluded) for r in self.results]
+
+    @property
+    def excluded(self) -> list[str]:
+        return [r.name for r in self.results if r.excluded]
+
+    def summary(self) -> Summary:
+        """Plain mean of per-image EPE and Bad over the non-excluded images."""
+        used = [r for r in self.results if not r.excluded]
+        if not used:
+            return Summary(None, None, 0, self.excluded, self.threshold, self.max_disp)
+        epe = math.fsum(r.epe for r in used) / len(used)
+        bad = math.fsum(r.bad for r in used) / len(used)
+        return Summary(epe, bad, len(used), self.excluded, self.threshold, self.max_disp)

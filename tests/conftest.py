@@ -1,0 +1,106 @@
+"""Shared fixtures: the reference folder (../shared/reference beside the repo root),
+the tiny golden cases and one cached forward per case."""
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+# Parity is asserted in full float32 (GPU matmuls would otherwise use TF32).
+jax.config.update("jax_default_matmul_precision", "highest")
+
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT.parent / "shared" / "reference"
+TINY = REF / "tiny"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-heavy", action="store_true", default=False,
+                     help="also run the full-size (ViT-L) cases")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--run-heavy"):
+        return
+    skip = pytest.mark.skip(reason="heavy case: run with --run-heavy")
+    for item in items:
+        if "heavy" in item.keywords:
+            item.add_marker(skip)
+
+
+def require_ref():
+    if not TINY.is_dir():
+        pytest.skip(f"reference folder not found at {REF} (the golden fixtures live in ../shared/reference)")
+    return TINY
+
+
+@pytest.fixture(scope="session")
+def tiny_dir():
+    return require_ref()
+
+
+@functools.lru_cache(maxsize=None)
+def _golden(name):
+    return dict(np.load(TINY / f"{name}.npz"))
+
+
+@pytest.fixture(scope="session")
+def golden():
+    require_ref()
+    return _golden
+
+
+@functools.lru_cache(maxsize=None)
+def _tiny_params():
+    from ps_jax import convert
+    state = convert.read_state_dict(TINY / "promptstereo_tiny.safetensors")
+    cfg = convert.infer_config(state)
+    return convert.params_from_state_dict(state, cfg), cfg
+
+
+@pytest.fixture(scope="session")
+def tiny_params():
+    require_ref()
+    return _tiny_params()
+
+
+def nhwc(x):
+    """NCHW / NCDHW golden -> NHWC / NDHWC."""
+    x = np.asarray(x)
+    if x.ndim == 4:
+        return x.transpose(0, 2, 3, 1)
+    if x.ndim == 5:
+        return x.transpose(0, 2, 3, 4, 1)
+    return x
+
+
+def rel_err(ours, ref):
+    """max-abs error / max-abs of the reference."""
+    ours = np.asarray(ours, np.float64)
+    ref = np.asarray(ref, np.float64)
+    assert ours.shape == ref.shape, f"shape {ours.shape} vs reference {ref.shape}"
+    return float(np.abs(ours - ref).max() / max(np.abs(ref).max(), 1e-30))
+
+
+@functools.lru_cache(maxsize=None)
+def _forward(case):
+    import jax.numpy as jnp
+    from ps_jax.model import forward
+    params, cfg = _tiny_params()
+    z = _golden(case)
+    left, right = jnp.asarray(nhwc(z["left"])), jnp.asarray(nhwc(z["right"]))
+    fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, 32, intermediates=True))
+    return jax.tree_util.tree_map(np.asarray, fn(params, left, right))
+
+
+@pytest.fixture(scope="session")
+def tiny_forward():
+    require_ref()
+    return _forward
+
+
+CASES = ["case_64x128_b1", "case_96x160_b2"]

@@ -1,0 +1,144 @@
+"""Op-level parity against torch.nn.functional on random inputs (float32)."""
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="op parity needs torch (pip install 'ps-jax[torch]')")
+import torch.nn.functional as F  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from ps_jax import ops  # noqa: E402
+
+rng = np.random.default_rng(0)
+
+
+def t(x):
+    return torch.from_numpy(np.ascontiguousarray(x))
+
+
+def to_nhwc(x):
+    return x.numpy().transpose(0, 2, 3, 1) if x.ndim == 4 else x.numpy().transpose(0, 2, 3, 4, 1)
+
+
+@pytest.mark.parametrize("length", [1, 7, 48])
+def test_sample_linear_zeros_matches_grid_sample(length):
+    vals = rng.standard_normal((5, length)).astype(np.float32)
+    coords = rng.uniform(-3, length + 2, (5, 9)).astype(np.float32)
+    coords[0, :3] = [-0.5, 0.0, length - 1]  # half-out, exact edges
+    # torch: image (N,1,1,L), grid normalised as the original's bilinear_sampler does
+    xg = 2 * t(coords) / max(length - 1, 1) - 1 if length > 1 else t(coords) * 0 - 1
+    grid = torch.stack([xg, torch.zeros_like(xg)], -1)[:, None]
+    ref = F.grid_sample(t(vals)[:, None, None], grid, align_corners=True)[:, 0, 0].numpy()
+    for mode in ("gather", "tent"):
+        ours = np.asarray(ops.sample_linear_zeros(jnp.asarray(vals), ops.grid_sample_coord(jnp.asarray(coords), length), mode))
+        assert np.abs(ours - ref).max() < 1e-5, mode
+
+
+@pytest.mark.parametrize("hw,out", [((16, 32), (8, 16)), ((3, 5), (6, 10)), ((64, 128), (56, 112)), ((7, 9), (7, 9))])
+def test_resize_bilinear_align_corners(hw, out):
+    x = rng.standard_normal((2, 3) + hw).astype(np.float32) * 50
+    ref = F.interpolate(t(x), size=out, mode="bilinear", align_corners=True)
+    ours = ops.resize_bilinear_ac(jnp.asarray(x.transpose(0, 2, 3, 1)), *out)
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() / 50 < 1e-6
+
+
+@pytest.mark.parametrize("gh,gw", [(4, 8), (6, 10), (24, 48), (37, 20)])
+def test_bicubic_pos_embed_interpolation(gh, gw):
+    from ps_jax.vit import interpolate_pos_embed
+    pe = rng.standard_normal((1, 1 + 37 * 37, 16)).astype(np.float32) * 0.1
+    grid = t(pe[:, 1:]).reshape(1, 37, 37, 16).permute(0, 3, 1, 2)
+    ref = F.interpolate(grid, mode="bicubic", antialias=False, align_corners=False,
+                        scale_factor=((gh + 0.1) / 37, (gw + 0.1) / 37))
+    ref = ref.permute(0, 2, 3, 1).reshape(1, -1, 16).numpy()
+    ours = np.asarray(interpolate_pos_embed(jnp.asarray(pe), 37, gh, gw))
+    assert np.abs(ours[:, 0] - pe[:, 0]).max() == 0
+    assert np.abs(ours[:, 1:] - ref).max() / np.abs(ref).max() < 1e-5  # one-op bound
+
+
+@pytest.mark.parametrize("k,s,p,op", [(4, 4, 0, 0), (2, 2, 0, 0), (3, 2, 1, 1), (4, 2, 1, 0)])
+def test_conv_transpose2d(k, s, p, op):
+    x = rng.standard_normal((2, 6, 5, 7)).astype(np.float32)
+    w = rng.standard_normal((6, 4, k, k)).astype(np.float32) * 0.2
+    ref = F.conv_transpose2d(t(x), t(w), stride=s, padding=p, output_padding=op)
+    ours = ops.conv_transpose2d(jnp.asarray(x.transpose(0, 2, 3, 1)), jnp.asarray(w.transpose(2, 3, 0, 1)), s, p, op)
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5
+
+
+def test_conv_transpose3d_k4s2p1():
+    x = rng.standard_normal((2, 5, 3, 4, 6)).astype(np.float32)
+    w = rng.standard_normal((5, 3, 4, 4, 4)).astype(np.float32) * 0.2
+    ref = F.conv_transpose3d(t(x), t(w), stride=2, padding=1)
+    ours = ops.conv_transpose3d_k4s2p1(jnp.asarray(x.transpose(0, 2, 3, 4, 1)), jnp.asarray(w.transpose(2, 3, 4, 0, 1)))
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5
+
+
+@pytest.mark.parametrize("k,s,p", [(3, 1, 1), (3, 2, 1), (1, 1, 0)])
+def test_conv3d_folded(k, s, p):
+    x = rng.standard_normal((2, 4, 8, 6, 10)).astype(np.float32)
+    w = rng.standard_normal((5, 4, k, k, k)).astype(np.float32) * 0.2
+    ref = F.conv3d(t(x), t(w), stride=s, padding=p)
+    ours = ops.conv3d(jnp.asarray(x.transpose(0, 2, 3, 4, 1)), jnp.asarray(w.transpose(2, 3, 4, 1, 0)), s, p)
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5
+
+
+@pytest.mark.parametrize("k,s,p", [(3, 2, 1), (14, 14, 0), (7, 1, 3)])
+def test_conv2d_explicit_padding(k, s, p):
+    x = rng.standard_normal((1, 3, 28, 42)).astype(np.float32)
+    w = rng.standard_normal((5, 3, k, k)).astype(np.float32) * 0.1
+    ref = F.conv2d(t(x), t(w), stride=s, padding=p)
+    ours = ops.conv2d(jnp.asarray(x.transpose(0, 2, 3, 1)), jnp.asarray(w.transpose(2, 3, 1, 0)), s, p)
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5
+
+
+@pytest.mark.parametrize("shape", [(2, 5, 9, 13), (2, 3, 4, 6, 8)])
+def test_instance_norm(shape):
+    x = (rng.standard_normal(shape) * 3 + 7).astype(np.float32)
+    ref = F.instance_norm(t(x), eps=1e-5)
+    xs = x.transpose(0, 2, 3, 1) if x.ndim == 4 else x.transpose(0, 2, 3, 4, 1)
+    assert np.abs(np.asarray(ops.instance_norm(jnp.asarray(xs))) - to_nhwc(ref)).max() < 1e-5
+
+
+def test_avg_pools():
+    x = rng.standard_normal((2, 4, 9, 14)).astype(np.float32)
+    ref = F.avg_pool2d(t(x), 3, stride=2, padding=1, count_include_pad=True)
+    ours = ops.avg_pool_3s2p1(jnp.asarray(x.transpose(0, 2, 3, 1)))
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-6
+    v = rng.standard_normal((6, 1, 1, 47)).astype(np.float32)  # odd: torch drops the last
+    ref = F.avg_pool2d(t(v), (1, 2), stride=(1, 2)).numpy()[:, 0, 0]
+    assert np.abs(np.asarray(ops.avg_pool_pairs(jnp.asarray(v[:, 0, 0]), axis=1)) - ref).max() < 1e-6
+
+
+def test_unfold3x3():
+    x = rng.standard_normal((2, 1, 5, 7)).astype(np.float32)
+    ref = F.unfold(t(x), 3, padding=1).reshape(2, 9, 5, 7).numpy().transpose(0, 2, 3, 1)
+    assert np.array_equal(np.asarray(ops.unfold3x3(jnp.asarray(x[:, 0]))), ref)
+
+
+def test_normalize_disparity_matches_nanquantile():
+    x = (rng.standard_normal((3, 16, 32)) * 4 + 10).astype(np.float32)
+    shift = torch.nanquantile(t(x).flatten(1), 0.5, dim=1)
+    scale = (t(x) - shift[:, None, None]).abs().mean((1, 2))
+    ref = ((t(x) - shift[:, None, None]) / scale[:, None, None]).numpy()
+    ours, s, sh = ops.normalize_disparity(jnp.asarray(x))
+    assert np.abs(np.asarray(sh) - shift.numpy()).max() < 1e-5
+    assert np.abs(np.asarray(s) - scale.numpy()).max() < 1e-5
+    assert np.abs(np.asarray(ours) - ref).max() < 1e-5
+    # the lower median (torch.median) would differ on an even count
+    assert np.abs(torch.median(t(x[0]).flatten()).numpy() - shift[0].numpy()) > 0
+
+
+def test_normalize_disparity_constant_is_finite():
+    x = jnp.full((2, 8, 8), 3.0)
+    n, s, sh = ops.normalize_disparity(x)
+    assert np.all(np.asarray(n) == 0) and np.all(np.asarray(s) == 0) and np.all(np.asarray(sh) == 3.0)
+
+
+def test_warp_rows_matches_grid_sample():
+    feat = rng.standard_normal((2, 3, 6, 11)).astype(np.float32)
+    disp = rng.uniform(-3, 14, (2, 6, 11)).astype(np.float32)
+    h, w = 6, 11
+    ys, xs = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
+    gx = 2 * (xs[None] - disp) / (w - 1) - 1
+    gy = np.broadcast_to(2 * ys[None] / (h - 1) - 1, gx.shape)
+    ref = F.grid_sample(t(feat), t(np.stack([gx, gy], -1).astype(np.float32)), align_corners=True)
+    ours = ops.warp_rows(jnp.asarray(feat.transpose(0, 2, 3, 1)), jnp.asarray(disp))
+    assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5

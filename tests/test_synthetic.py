@@ -1,0 +1,64 @@
+"""Procedural stereo: the right view warped by the GT disparity gives back the left."""
+
+import cv2
+import numpy as np
+
+from train.data.synthetic import SyntheticStereo, render_scene
+
+
+def warp_right(right, disp):
+    """Sample right at (x - d, y) with bilinear interpolation; float32 [H, W, 3]."""
+    h, w = disp.shape
+    xs = np.arange(w, dtype=np.float32)[None, :] - disp
+    ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    return cv2.remap(right.astype(np.float32), xs, np.ascontiguousarray(ys), cv2.INTER_LINEAR)
+
+
+def test_warp_reproduces_left():
+    ds = SyntheticStereo(96, 192, max_disp=32, length=10, seed=1, noise=0.0, gain=0.0)
+    for i in range(4):
+        s = ds[i]
+        left = s["left"].astype(np.float32)
+        v = s["valid"] > 0
+        err = np.abs(warp_right(s["right"], s["disp"]) - left).mean(-1)
+        # residue: sub-pixel texture interpolation and pixels next to an edge in the right view
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+        assert np.mean(err[v] < 8) > 0.75  # fine stripes lose contrast under bilinear sampling
+        # without the shift the views do not match
+        assert np.median(np.abs(s["right"].astype(np.float32) - left).mean(-1)[v]) > 3 * np.median(err[v])
+
+
+def test_ranges_masks_and_determinism():
+    ds = SyntheticStereo(64, 128, min_disp=2, max_disp=24, length=5, seed=3)
+    a, b = ds[2], ds[2]
+    assert all(np.array_equal(a[k], b[k]) for k in ("left", "right", "disp", "valid"))
+    assert not np.array_equal(ds[3]["left"], a["left"])
+    assert not np.array_equal(SyntheticStereo(64, 128, 2, 24, length=5, seed=4)[2]["left"], a["left"])
+    for i in range(5):
+        s = ds[i]
+        assert s["left"].shape == (64, 128, 3) and s["left"].dtype == np.uint8
+        assert s["disp"].min() >= 2 - 1e-4 and s["disp"].max() <= 24 + 1e-4
+        inv = s["valid"] == 0
+        assert inv.any() and (s["valid"] == 1).mean() > 0.5
+        # columns whose match falls left of the right image are always invalid
+        x = np.arange(128)[None, :]
+        assert inv[x - s["disp"] < 0].all()
+
+
+def test_exact_match_and_occlusions_at_integer_disparities():
+    # frontal planes at whole disparities: no interpolation, so visible points match bit for bit
+    hidden = 0
+    for seed in range(6):
+        s = render_scene(np.random.default_rng(seed), 80, 160, 0, 32, noise=0.0, gain=0.0, integer=True)
+        d = s["disp"].astype(np.int64)
+        assert (s["disp"] == d).all()
+        yy, xx = np.mgrid[0:80, 0:160]
+        xr = xx - d
+        v = s["valid"] > 0
+        np.testing.assert_array_equal(s["right"][yy[v], xr[v]], s["left"][v])
+        # invalid pixels whose match is inside the frame see another surface there
+        occ = ~v & (xr >= 0)
+        same = np.all(s["right"][yy[occ], xr[occ]] == s["left"][occ], axis=-1)
+        assert same.mean() < 0.05 if occ.any() else True
+        hidden += occ.sum()
+    assert hidden > 0

@@ -1,0 +1,1 @@
+"""Training data: dataset readers, augmentation, synthetic scenes and the batch loader."""

@@ -1,0 +1,319 @@
+"""Procedural stereo pairs with exact ground truth.
+
+A scene is a slanted background plane plus several textured layers
+(rectangles, ellipses, star polygons), each a plane in disparity space
+``d(x, y) = a + b*x + c*y`` over a shape drawn in left-image coordinates.
+Every surface carries a continuous texture ``T(x, y)`` in those coordinates,
+so both views are point samples of the same functions:
+
+* left pixel ``(x, y)`` shows the front-most surface there (largest d);
+* right pixel ``(xr, y)`` shows, for each surface, the left point
+  ``xl = (xr + a + c*y) / (1 - b)`` (the inverse of ``xr = xl - d(xl, y)``),
+  and again the front-most one wins.
+
+Hence ``left(x, y) == right(x - d(x, y), y)`` holds exactly wherever the left
+point is visible in the right view; ``valid`` marks those pixels (0 where the
+point is hidden behind a nearer surface or its match leaves the frame).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SyntheticStereo", "render_scene"]
+
+_EPS = 1e-3  # disparity margin for "a different surface is in front"
+
+
+def _noise_octave(rng, cell, extent_h, extent_w, channels):
+    """Random value grid for one octave: float32 [gh, gw, channels]."""
+    gh = int(np.ceil(extent_h / cell)) + 3
+    gw = int(np.ceil(extent_w / cell)) + 3
+    return rng.random((gh, gw, channels), dtype=np.float32)
+
+
+def _sample_grid(grid, cell, x, y, ox, oy):
+    """Smooth (smoothstep-bilinear) lookup of ``grid`` [gh, gw, C] at points; [N, C]."""
+    gh, gw, ch = grid.shape
+    gx = ((x - ox) / cell).astype(np.float32)
+    gy = ((y - oy) / cell).astype(np.float32)
+    ix = np.clip(np.floor(gx).astype(np.int32), 0, gw - 2)
+    iy = np.clip(np.floor(gy).astype(np.int32), 0, gh - 2)
+    fx = gx - ix
+    fy = gy - iy
+    # smoothstep avoids visible grid creases in the texture
+    fx = (fx * fx * (3 - 2 * fx))[:, None]
+    fy = (fy * fy * (3 - 2 * fy))[:, None]
+    flat = grid.reshape(gh * gw, ch)
+    i00 = iy * gw + ix
+    g00 = flat[i00]
+    g01 = flat[i00 + 1]
+    g10 = flat[i00 + gw]
+    g11 = flat[i00 + gw + 1]
+    top = g00 + (g01 - g00) * fx
+    bot = g10 + (g11 - g10) * fx
+    return top + (bot - top) * fy
+
+
+@dataclass
+class _Texture:
+    """Continuous RGB texture: multi-octave value noise, optional stripes/checks."""
+
+    base: np.ndarray  # float32 [3], mean colour 0..255
+    colour: tuple  # (grid [gh, gw, 3], cell, weight): the coarsest octave, in colour
+    octaves: list  # [(grid [gh, gw, 1], cell, weight)]: finer octaves, grey times tint
+    tint: np.ndarray  # float32 [3]
+    contrast: float
+    wave: tuple | None  # (kind, fx, fy, phase, sharpness, amp, colour[3])
+    ox: float
+    oy: float
+
+    def __call__(self, x, y):
+        """Evaluate at float64 points ``x, y`` [N]; returns float32 [N, 3] 0..255."""
+        grid, cell, w = self.colour
+        acc = w * (_sample_grid(grid, cell, x, y, self.ox, self.oy) - 0.5)
+        if self.octaves:
+            grey = np.zeros((x.shape[0], 1), np.float32)
+            for grid, cell, w in self.octaves:
+                grey += w * (_sample_grid(grid, cell, x, y, self.ox, self.oy) - 0.5)
+            acc = acc + grey * self.tint
+        out = self.base + self.contrast * acc
+        if self.wave is not None:
+            kind, fx, fy, ph, sharp, amp, col = self.wave
+            s = np.sin(2 * np.pi * (fx * x + fy * y) + ph)
+            if kind == "check":
+                s = s * np.sin(2 * np.pi * (-fy * x + fx * y) + ph)
+            s = np.tanh(sharp * s).astype(np.float32)
+            out = out + amp * s[:, None] * col
+        return out
+
+
+def _make_texture(rng, extent_h, extent_w, ox, oy):
+    """Random texture spanning several frequency bands (fine grain to large blobs)."""
+    base = rng.uniform(30, 225, 3).astype(np.float32)
+    # varied frequency content: finest cell 2.5..12 px (finer would alias like no real lens does)
+    finest = float(np.exp(rng.uniform(np.log(2.5), np.log(12))))
+    n_oct = int(rng.integers(2, 5))
+    persistence = rng.uniform(0.4, 0.9)
+    octaves = []
+    w = 1.0
+    for k in range(n_oct):
+        cell = finest * 2.0 ** (n_oct - 1 - k)
+        # colour lives in the coarsest band; finer bands are grey (3x cheaper)
+        grid = _noise_octave(rng, cell, extent_h, extent_w, 3 if k == 0 else 1)
+        octaves.append((grid, cell, w))
+        w *= persistence  # finer octaves weigh less, like natural images
+    tint = (1.0 + 0.3 * rng.uniform(-1, 1, 3)).astype(np.float32)
+    contrast = float(rng.uniform(20, 160))
+    # some surfaces are nearly uniform, as real walls and skies are
+    if rng.random() < 0.15:
+        contrast *= 0.1
+    wave = None
+    if rng.random() < 0.35:
+        period = float(np.exp(rng.uniform(np.log(4), np.log(40))))
+        ang = rng.uniform(0, np.pi)
+        wave = (
+            "check" if rng.random() < 0.4 else "stripe",
+            np.cos(ang) / period,
+            np.sin(ang) / period,
+            rng.uniform(0, 2 * np.pi),
+            float(rng.uniform(0.5, 6)),
+            float(rng.uniform(15, 70)),
+            rng.uniform(-1, 1, 3).astype(np.float32),
+        )
+    return _Texture(base, octaves[0], octaves[1:], tint, contrast, wave, ox, oy)
+
+
+@dataclass
+class _Layer:
+    """A planar surface ``d = a + b*x + c*y`` over a shape (None = everywhere)."""
+
+    a: float
+    b: float
+    c: float
+    shape: tuple | None
+    texture: _Texture
+
+    def disp(self, x, y):
+        return self.a + self.b * x + self.c * y
+
+    def left_x(self, xr, y):
+        """Left x whose point lands at right x ``xr`` on row ``y``."""
+        return (xr + self.a + self.c * y) / (1.0 - self.b)
+
+    def inside(self, x, y):
+        """bool mask of points inside the shape."""
+        if self.shape is None:
+            return np.ones(np.shape(x), bool)
+        kind, cx, cy, rx, ry, ang, extra = self.shape
+        r = max(rx, ry) * 1.42
+        # cheap box test first; most points are far from a given shape
+        out = np.zeros(np.shape(x), bool)
+        near = np.nonzero((np.abs(x - cx) <= r) & (np.abs(y - cy) <= r))[0]
+        if near.size == 0:
+            return out
+        ca, sa = np.cos(ang), np.sin(ang)
+        dx, dy = x[near] - cx, y[near] - cy
+        u = (dx * ca + dy * sa) / rx
+        v = (-dx * sa + dy * ca) / ry
+        if kind == "ellipse":
+            hit = u * u + v * v <= 1.0
+        elif kind == "rect":
+            hit = (np.abs(u) <= 1.0) & (np.abs(v) <= 1.0)
+        else:
+            # star polygon: find the sector, then test against its edge a->b
+            angles, radii = extra
+            phi = np.arctan2(v, u) % (2 * np.pi)
+            k = np.searchsorted(angles, phi, side="right") - 1
+            k1 = (k + 1) % len(angles)
+            ax, ay = radii[k] * np.cos(angles[k]), radii[k] * np.sin(angles[k])
+            bx, by = radii[k1] * np.cos(angles[k1]), radii[k1] * np.sin(angles[k1])
+            hit = (bx - ax) * (v - ay) - (by - ay) * (u - ax) >= 0
+        out[near] = hit
+        return out
+
+
+def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False):
+    """Background plane then ``n_layers`` shapes; list of _Layer.
+
+    slant: largest |dd/dx|, |dd/dy| of a layer; integer: frontal planes at whole
+    disparities (a check case where views match without interpolation).
+    """
+    span = dmax - dmin
+    q = 0.15 * span
+    # background disparity at three corners; the fourth stays within [dmin, dmin+0.45 span]
+    u00, u10, u01 = rng.uniform(dmin + q, dmin + 2 * q, 3)
+    b = (u10 - u00) / w
+    c = (u01 - u00) / h
+    if integer:
+        u00, b, c = float(np.round(u00)), 0.0, 0.0
+    extent_h, extent_w = h + 8, w + dmax + 16
+    ox, oy = -8.0, -4.0
+    layers = [_Layer(u00, b, c, None, _make_texture(rng, extent_h, extent_w, ox, oy))]
+    for _ in range(n_layers):
+        kind = rng.choice(["ellipse", "rect", "poly"], p=[0.3, 0.35, 0.35])
+        # sizes from small props to half the frame
+        r = float(np.exp(rng.uniform(np.log(0.04 * h), np.log(0.5 * h))))
+        rx = r * float(np.exp(rng.uniform(-0.6, 0.6)))
+        ry = r * float(np.exp(rng.uniform(-0.6, 0.6)))
+        cx = rng.uniform(-0.1 * w, 1.1 * w)
+        cy = rng.uniform(-0.1 * h, 1.1 * h)
+        ang = rng.uniform(0, np.pi)
+        extra = None
+        if kind == "poly":
+            nv = int(rng.integers(4, 10))
+            # jittered angles keep every gap below pi, so the polygon stays star-shaped
+            angles = (np.arange(nv) + rng.uniform(0, 0.8, nv)) * (2 * np.pi / nv)
+            angles[0] = 0.0  # sector search needs a vertex at angle 0
+            extra = (angles, rng.uniform(0.5, 1.0, nv))
+        d0 = rng.uniform(dmin + 0.2 * span, dmax)
+        # slant limited so that the plane stays in [dmin, dmax] over the shape
+        room = max(min(d0 - dmin, dmax - d0), 0.0)
+        reach = max(rx, ry) * 1.5
+        smax = min(slant, room / (2 * reach))
+        lb, lc = rng.uniform(-smax, smax, 2)
+        if integer:
+            d0, lb, lc = float(np.round(d0)), 0.0, 0.0
+        a = d0 - lb * cx - lc * cy
+        tex = _make_texture(rng, extent_h, extent_w, ox, oy)
+        layers.append(_Layer(a, lb, lc, (kind, cx, cy, rx, ry, ang, extra), tex))
+    return layers
+
+
+def _front(layers, xs_of, y):
+    """Front-most surface per point. xs_of(layer) -> that layer's left x.
+
+    Returns (index int64 [N], disparity float64 [N], left x float64 [N]).
+    """
+    best = np.full(y.shape, -np.inf)
+    idx = np.zeros(y.shape, np.int64)
+    bx = np.zeros(y.shape)
+    for k, lay in enumerate(layers):
+        x = xs_of(lay)
+        d = lay.disp(x, y)
+        hit = lay.inside(x, y) & (d > best)
+        best = np.where(hit, d, best)
+        idx = np.where(hit, k, idx)
+        bx = np.where(hit, x, bx)
+    return idx, best, bx
+
+
+def _shade(layers, idx, x, y):
+    """Evaluate each point's surface texture; float32 [N, 3]."""
+    out = np.empty((x.shape[0], 3), np.float32)
+    for k, lay in enumerate(layers):
+        sel = np.nonzero(idx == k)[0]
+        if sel.size:
+            out[sel] = lay.texture(x[sel], y[sel])
+    return out
+
+
+def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9), noise=1.5, gain=0.05,
+                 slant=0.25, integer=False):
+    """Render one scene (noise: sensor noise std; gain: max per-view gain change).
+
+    Returns a dict with ``left``/``right`` uint8 [H, W, 3], ``disp`` float32
+    [H, W] (left view, x_right = x_left - disp) and ``valid`` float32 [H, W].
+    """
+    h, w = height, width
+    yy, xx = np.mgrid[0:h, 0:w]
+    x = xx.ravel().astype(np.float64)
+    y = yy.ravel().astype(np.float64)
+    nl = int(rng.integers(n_layers[0], n_layers[1] + 1))
+    layers = _make_scene(rng, h, w, float(min_disp), float(max_disp), nl, slant, integer)
+
+    li, ld, lx = _front(layers, lambda lay: x, y)
+    ri, _, rx = _front(layers, lambda lay: lay.left_x(x, y), y)
+    left = _shade(layers, li, lx, y)
+    right = _shade(layers, ri, rx, y)
+
+    # a left point is seen in the right view iff no surface is in front at x - d
+    xr = x - ld
+    valid = (xr >= 0) & (xr <= w - 1)
+    for k, lay in enumerate(layers):
+        xl = lay.left_x(xr, y)
+        in_front = lay.inside(xl, y) & (lay.disp(xl, y) > ld + _EPS) & (li != k)
+        valid &= ~in_front
+
+    # per-view gain and sensor noise, so views are not bit-identical
+    gains = rng.uniform(1 - gain, 1 + gain, 2).astype(np.float32)
+    left = left * gains[0] + rng.normal(0, noise, left.shape).astype(np.float32)
+    right = right * gains[1] + rng.normal(0, noise, right.shape).astype(np.float32)
+    to_u8 = lambda im: np.clip(np.rint(im), 0, 255).astype(np.uint8).reshape(h, w, 3)
+    return {
+        "left": to_u8(left),
+        "right": to_u8(right),
+        "disp": ld.astype(np.float32).reshape(h, w),
+        "valid": valid.astype(np.float32).reshape(h, w),
+    }
+
+
+class SyntheticStereo:
+    """Deterministic random-access dataset of procedural stereo pairs.
+
+    ``ds[i]`` depends only on ``(seed, i)`` and returns the dict of
+    :func:`render_scene` plus ``sparse=False`` and ``dilate=False`` so it can go
+    through the training augmentor like a file dataset.
+    """
+
+    def __init__(self, height=256, width=512, min_disp=0.0, max_disp=64.0, length=100_000,
+                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05):
+        self.height, self.width = int(height), int(width)
+        self.min_disp, self.max_disp = float(min_disp), float(max_disp)
+        self.length, self.seed = int(length), int(seed)
+        self.n_layers, self.noise, self.gain = tuple(n_layers), float(noise), float(gain)
+
+    def __len__(self):
+        return self.length
+
+    def __getitem__(self, index):
+        if not 0 <= index < self.length:
+            raise IndexError(index)
+        rng = np.random.default_rng([self.seed, 7, int(index)])
+        out = render_scene(rng, self.height, self.width, self.min_disp, self.max_disp,
+                           self.n_layers, self.noise, self.gain)
+        out["sparse"] = False
+        out["dilate"] = False
+        return out
