@@ -138,7 +138,8 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters: int = 32, train
     e = Encoder(cfg).apply({"params": enc_p}, left, right, train)
     gev_pyr, apc_pyr = build_pyramids(e["gev"], e["apc"], cfg.corr_levels)
     ub = UpdateBlock(cfg.features, cfg.mask_channels)
-    ctx_mono, norm_depth = e["mono_ctx"], e["norm_depth"]
+    norm_depth = e["norm_depth"]
+    ctx_mono = ub.apply({"params": ub_p}, None, e["mono_ctx"].astype(jnp.dtype(cfg.dtype)), mode="context")
     dt = jnp.dtype(cfg.dtype)
 
     def body(carry, _):
@@ -146,7 +147,7 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters: int = 32, train
         if stop_disp_grad:
             disp = jax.lax.stop_gradient(disp)
         corr = lookup(gev_pyr, apc_pyr, disp, cfg.corr_radius, cfg.lookup)
-        net, delta = ub.apply({"params": ub_p}, net, ctx_mono, norm_depth, disp, corr)
+        net, delta = ub.apply({"params": ub_p}, net, ctx_mono, norm_depth, disp, corr, mode="step_ctx")
         disp = disp + delta
         ys = {"disp": disp, "delta": delta}
         if train:

@@ -15,11 +15,17 @@ class PromptEncoder(nn.Module):
 
     hidden: int
     out: int
+    precomputed: bool = False  # c_in is relu(convc2(relu(convc1(.)))) already
 
     @nn.compact
-    def __call__(self, c_in, d_in):
+    def __call__(self, c_in, d_in=None, context_only=False):
         relu = jax.nn.relu
-        c = relu(Conv(self.hidden, 3, padding=1, name="convc2")(relu(Conv(self.hidden, 1, name="convc1")(c_in))))
+        convc1 = Conv(self.hidden, 1, name="convc1")
+        convc2 = Conv(self.hidden, 3, padding=1, name="convc2")
+        # With `precomputed`, c_in already is the (loop-invariant) context branch.
+        c = c_in if self.precomputed else relu(convc2(relu(convc1(c_in))))
+        if context_only:
+            return c
         d = d_in[..., None].astype(c.dtype)
         e = relu(Conv(self.hidden, 3, padding=1, name="convd2")(relu(Conv(self.hidden, 7, padding=3, name="convd1")(d))))
         return relu(Conv(self.out, 3, padding=1, name="conv")(jnp.concatenate([c, e], -1)))
@@ -52,8 +58,10 @@ class UpdateBlock(nn.Module):
     """The original's MultiPromptUpdateBlock.
 
     mode="step": (net [4 x `[B,h_i,w_i,F]`], ctx_mono `[B,h,w,F/2]`, norm_depth,
-    disp, corr) -> (new net, delta `[B,h,w]`). mode="mask": net -> the
-    0.25-scaled convex-upsampling mask `[B,h,w,144]` from net[0].
+    disp, corr) -> (new net, delta `[B,h,w]`). mode="context": ctx_mono -> the
+    structure encoder's context branch, which "step_ctx" then takes in place of
+    ctx_mono. mode="mask": net -> the 0.25-scaled convex-upsampling mask
+    `[B,h,w,144]` from net[0].
     """
 
     features: int
@@ -62,6 +70,9 @@ class UpdateBlock(nn.Module):
     @nn.compact
     def __call__(self, net, ctx_mono=None, norm_depth=None, disp=None, corr=None, mode="step"):
         f = self.features
+        if mode == "context":
+            # The structure cue's context branch sees only ctx_mono: compute it once.
+            return PromptEncoder(f // 2, f - 1, name="structure_encoder")(ctx_mono, context_only=True)
         if mode in ("mask", "init"):
             m = Conv(f, 3, padding=1, name="mask_0")(net[0])
             mask = 0.25 * Conv(self.mask_channels, 1, name="mask_2")(jax.nn.relu(m))
@@ -69,7 +80,7 @@ class UpdateBlock(nn.Module):
                 return mask
         norm_disp, _, _ = ops.normalize_disparity(disp)
         diff = jnp.abs(norm_depth - norm_disp)
-        enc = PromptEncoder(f // 2, f - 1, name="structure_encoder")(ctx_mono, diff)
+        enc = PromptEncoder(f // 2, f - 1, precomputed=mode == "step_ctx", name="structure_encoder")(ctx_mono, diff)
         structure = jnp.concatenate([enc, diff[..., None].astype(enc.dtype)], -1)
         enc = PromptEncoder(f // 2, f - 1, name="motion_encoder")(corr.astype(enc.dtype), disp)
         motion = jnp.concatenate([enc, disp[..., None].astype(enc.dtype)], -1)
