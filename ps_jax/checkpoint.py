@@ -100,7 +100,7 @@ def unflatten(flat: Mapping[Tuple[str, ...], np.ndarray]) -> Dict:
 
 
 def _shape(s) -> str:
-    return "(" + ", ".join(str(int(d)) for d in s) + ")"
+    return str(tuple(int(d) for d in s))
 
 
 def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:

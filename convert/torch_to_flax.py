@@ -1,0 +1,73 @@
+"""Convert PromptStereo checkpoints between the original PyTorch layout and Flax.
+
+    # official PromptStereo weights -> orbax directory (params + config.json)
+    python convert/torch_to_flax.py PromptStereo.safetensors out/promptstereo_vitl
+    # the '576' checkpoints: the range is not in the weights
+    python convert/torch_to_flax.py PromptStereo-576.safetensors out/ps576 --max-disp 576
+    # a Depth Anything V2 checkpoint -> the original training's initial PromptStereo
+    python convert/torch_to_flax.py depth_anything_v2_vitl.pth out/init_vitl --seed 0
+    # back: a converted directory (or any checkpoint) -> the original torch layout
+    python convert/torch_to_flax.py out/promptstereo_vitl exported.safetensors
+
+Importable: `convert(src, dst, preset=None, max_disp=None, seed=0)`.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from ps_jax import convert as cv  # noqa: E402
+from ps_jax.checkpoint import CheckpointError  # noqa: E402
+
+TORCH_SUFFIXES = (".safetensors", ".pth", ".pt")
+
+
+def load_any(src, preset=None, max_disp=None, seed=0):
+    """-> (params, config, kind) from a torch file or a converted directory."""
+    src = Path(src)
+    if src.is_dir():
+        params, cfg = cv.load_orbax(src)
+        if max_disp is not None:
+            cfg = cfg.replace(max_disp=int(max_disp))
+        return params, cfg, "orbax"
+    state = cv.read_state_dict(src)
+    cfg = cv.infer_config(state, preset, max_disp)
+    if cv.is_dav2(state):
+        return cv.init_from_dav2(state, cfg, seed), cfg, "dav2"
+    return cv.params_from_state_dict(state, cfg), cfg, "promptstereo"
+
+
+def convert(src, dst, preset=None, max_disp=None, seed=0):
+    """src (torch file or converted dir) -> dst (a directory, or a torch file by suffix)."""
+    params, cfg, kind = load_any(src, preset, max_disp, seed)
+    dst = Path(dst)
+    if dst.suffix in TORCH_SUFFIXES:
+        cv.save_torch(dst, params)
+    else:
+        cv.save_orbax(dst, params, cfg)
+    return cfg, kind
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Convert PromptStereo checkpoints (torch <-> Flax/orbax).")
+    ap.add_argument("src", help="a .safetensors/.pth (PromptStereo or Depth Anything V2) or a converted directory")
+    ap.add_argument("dst", help="an output directory (orbax), or a .safetensors/.pth file (original layout)")
+    ap.add_argument("--preset", help="config preset when the shapes cannot tell (custom widths)")
+    ap.add_argument("--max-disp", type=int, help="cost-volume range: 192 (default) or 576")
+    ap.add_argument("--seed", type=int, default=0, help="init seed of the non-DAv2 parts (DAv2 input)")
+    args = ap.parse_args(argv)
+    try:
+        cfg, kind = convert(args.src, args.dst, args.preset, args.max_disp, args.seed)
+    except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
+        print(f"torch_to_flax: error: {e}", file=sys.stderr)
+        return 2
+    print(f"{kind} {args.src} -> {args.dst} (embed {cfg.vit.embed_dim}, features {cfg.features}, "
+          f"max_disp {cfg.max_disp})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
