@@ -9,8 +9,7 @@ Loading is strict: missing, unexpected and mis-shaped tensors are listed togethe
 from __future__ import annotations
 
 import re
-from pathlib import Path
-from typing import Dict, Iterable, Mapping, Tuple
+from typing import Dict, Mapping, Tuple
 
 import numpy as np
 

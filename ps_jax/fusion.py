@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import jax.numpy as jnp
 
 from . import ops
 

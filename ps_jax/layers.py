@@ -8,7 +8,7 @@ linear `[in, out]`. Computation follows the dtype of the input.
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence
+from typing import Optional
 
 import flax.linen as nn
 import jax
@@ -151,8 +151,3 @@ class ResidualConvUnit(nn.Module):
         y = Conv(c, 3, padding=1, name="conv1")(jax.nn.relu(x))
         y = Conv(c, 3, padding=1, name="conv2")(jax.nn.relu(y))
         return y + x
-
-
-def seq_names(prefix: str, n: int) -> Sequence[str]:
-    """Names of the children of a torch nn.Sequential called `prefix`."""
-    return [f"{prefix}_{i}" for i in range(n)]

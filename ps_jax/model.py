@@ -7,7 +7,6 @@ arrays out.
 """
 from __future__ import annotations
 
-import functools
 from typing import Any, Dict
 
 import flax.linen as nn
@@ -120,7 +119,7 @@ def init_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128
     z = jnp.zeros((1, h, w))
     ub = UpdateBlock(f, cfg.mask_channels).init(
         k2, net, jnp.zeros((1, h, w, f // 2)), z, z, jnp.zeros((1, h, w, cfg.corr_channels)), mode="init")
-    params = dict(jax.tree_util.tree_map(lambda x: x, enc))
+    params = dict(enc)
     params["update_block"] = ub["params"]
     return params
 

@@ -3,12 +3,11 @@ the DAv2 initialisation mapping, orbax directories, the CLI."""
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import REF, ROOT, require_ref
+from conftest import REF, ROOT
 from ps_jax import checkpoint as ck
 from ps_jax import convert as cv
 
@@ -57,7 +56,6 @@ def test_manifests_convert_with_every_key(name, preset, max_disp):
     shapes = manifest(name)
     state = random_state(shapes)
     cfg = cv.infer_config(state)
-    assert cfg == cv.get_config(preset) if hasattr(cv, "get_config") else True
     from ps_jax.config import get_config
     assert cfg == get_config(preset)
     params = cv.params_from_state_dict(state, cfg)
@@ -155,10 +153,10 @@ def test_load_model_paths(tiny_dir, tmp_path):
 
 def test_custom_width_needs_preset():
     import jax
+    import ps_jax
     from ps_jax.config import PRESETS, ViTConfig
     cfg = PRESETS["tiny"].replace(vit=ViTConfig(48, 12, 3, layers=(2, 5, 8, 11)))
-    state = ck.params_to_state_dict(jax.tree_util.tree_map(np.asarray, cv.reference_shapes(cfg)) if False else
-                                    __import__("ps_jax").init_params(cfg, jax.random.PRNGKey(0)))
+    state = ck.params_to_state_dict(ps_jax.init_params(cfg, jax.random.PRNGKey(0)))
     with pytest.raises(ck.CheckpointError, match="embed_dim 48.*pass a preset"):
         cv.infer_config(state)
     assert cv.infer_config(state, preset=cfg) == cfg
