@@ -1,0 +1,1 @@
+"""Training configurations, one Python file each (see base.TrainConfig)."""

@@ -1,0 +1,55 @@
+"""The training configuration: one frozen dataclass; configs are instances of it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from train.step import ORIGINAL_FREEZE
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Every knob of ``train/train.py``; override any field with ``--name=value``."""
+
+    name: str = "custom"
+    # model
+    preset: str = "vitl"
+    init: str | None = None  # DAv2 .pth (the original's start), a PromptStereo checkpoint, or None (random)
+    freeze: tuple = ORIGINAL_FREEZE  # path prefixes held fixed (no gradient, no optimizer state)
+    dtype: str = "bfloat16"  # compute dtype (params stay float32)
+    remat: bool = False  # jax.checkpoint of each refinement iteration
+    # data
+    data: str = "sceneflow"  # a mix of train/data/readers.py, or 'synthetic'
+    roots: dict = dataclasses.field(default_factory=dict)  # dataset name -> root folder
+    synth_size: tuple = (256, 512)  # rendered size of the synthetic scenes, before augmenting
+    synth_max_disp: float = 64.0
+    synth_length: int = 1_000_000
+    crop: tuple = (384, 768)
+    batch: int = 8  # global batch over all devices and hosts
+    workers: int = 4  # loader processes per host
+    # optimisation (the original: AdamW 2e-4, wd 0.01, OneCycle pct 0.01, clip 1.0)
+    lr: float = 2e-4
+    total_steps: int = 200_000
+    pct_start: float = 0.01
+    weight_decay: float = 0.01
+    clip: float = 1.0
+    train_iters: int = 16
+    stop_disp_grad: bool = True
+    seed: int = 666
+    # parallelism
+    distributed: bool = False  # call jax.distributed.initialize()
+    num_devices: int | None = None  # None = all
+    fsdp_min_size: int | None = None  # shard leaves with at least this many elements over 'data'
+    # validation: (eval dataset name, root) pairs of ps_jax.datasets, skipped where absent
+    val_every: int = 10_000
+    val_sets: tuple = ()
+    val_synthetic: int = 0  # held-out synthetic pairs (at the crop size) to validate on
+    val_iters: int = 32
+    best_metric: str | None = "val/mean_epe"
+    # checkpoints and logs
+    ckpt_dir: str = "runs/{name}/checkpoints"
+    ckpt_every: int = 10_000
+    keep: int = 3
+    log_dir: str = "runs/{name}"
+    tensorboard: bool = True
+    export: str | None = "runs/{name}/final.safetensors"  # final weights, original torch layout
