@@ -202,7 +202,7 @@ def _torch_clip(max_norm):
     """torch's clip_grad_norm_: g * min(1, max_norm / (norm + 1e-6))."""
 
     def update(updates, state, params=None):
-        norm = optax.global_norm(updates)
+        norm = optax.tree.norm(updates)
         scale = jnp.minimum(1.0, max_norm / (norm + 1e-6))
         return jax.tree_util.tree_map(lambda g: g * scale, updates), state
 
@@ -244,7 +244,7 @@ def make_step(cfg, sc: StepConfig):
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = opt.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {"loss": loss, "lr": sched(state.step), "grad_norm": optax.global_norm(grads),
+        metrics = {"loss": loss, "lr": sched(state.step), "grad_norm": optax.tree.norm(grads),
                    "epe": aux["epe"], "1px": aux["1px"], "3px": aux["3px"], "5px": aux["5px"],
                    "terms": aux["terms"]}
         rng = jax.random.key_data(jax.random.split(jax.random.wrap_key_data(state.rng))[0])
