@@ -1,0 +1,243 @@
+# Not collected yet (pytest collects test_*.py): each case compiles the training step
+# for 1-2 minutes on a 2-core CPU and the file has not completed one verified run;
+# rename to test_train_step.py once the model exposes scan unrolling and it passes.
+"""The training step against the original's one-step fixture, loss decrease, 1 vs 8
+devices, and kill -9 / resume of train/train.py."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ps_jax import checkpoint as ck
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT.parent / "shared" / "reference" / "tiny"
+LR = 2e-4
+
+
+def _fixture():
+    if not (TINY / "case_train_64x128_b2.npz").is_file() or not (TINY / "promptstereo_tiny.safetensors").is_file():
+        pytest.skip(f"training fixture not found in {TINY} (promptstereo_tiny.safetensors, case_train_64x128_b2.npz)")
+    from ps_jax import convert
+
+    state = convert.read_state_dict(TINY / "promptstereo_tiny.safetensors")
+    cfg = convert.infer_config(state)
+    return convert.params_from_state_dict(state, cfg), cfg, state, dict(np.load(TINY / "case_train_64x128_b2.npz"))
+
+
+def _batch(z):
+    nhwc = lambda x: np.asarray(x).transpose(0, 2, 3, 1)
+    return {"left": nhwc(z["left"]), "right": nhwc(z["right"]),
+            "disp": nhwc(z["gt_disp"])[..., 0], "valid": nhwc(z["valid"])[..., 0]}
+
+
+def _rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30))
+
+
+def test_one_step_matches_original():
+    from train.step import StepConfig, init_state, make_optimizer, make_step, merge
+
+    params, cfg, torch_state, z = _fixture()
+    sc = StepConfig(lr=LR, constant_lr=True, iters=4, max_disp=64)
+    state, const = init_state(params, cfg, sc)
+    # what gets no optimizer state: the frozen parts plus exactly the fixture's .grad-is-None tensors
+    held = {k for k in ck.params_to_state_dict(const) if not k.startswith(("fnet.pretrained.", "fnet.mono_head."))}
+    assert held == set(map(str, z["grad_no_grad_keys"]))
+    assert set(ck.params_to_state_dict(state.params)) == {k[5:] for k in z if k.startswith("grad/")}
+
+    new, m = jax.jit(make_step(cfg, sc))(state, const, _batch(z))
+    assert _rel(m["loss"], z["loss"]) < 1e-4
+    assert _rel(m["terms"], z["loss_terms"]) < 1e-4
+    for ours, ref in (("epe", "metric_EPE"), ("1px", "metric_1px"), ("3px", "metric_3px"), ("5px", "metric_5px")):
+        assert _rel(m[ours], z[ref]) < 1e-4, ours
+    # float32 gradients differ from the fixture near a leaky-ReLU kink of the hourglass: 1e-3
+    assert _rel(m["grad_norm"], z["grad_total_norm"]) < 1e-3
+
+    after = {k[len("after_step/"):]: v for k, v in z.items() if k.startswith("after_step/")}
+    assert len(after) == 21
+    # (1) the optimizer alone, fed the original's gradients: clip + AdamW equal torch's
+    full_grad = {k: z.get("grad/" + k, np.zeros_like(v)) for k, v in torch_state.items()}
+    grads, _ = _split_like(ck.state_dict_to_params(full_grad, params), state.params)
+    opt = make_optimizer(sc)
+    upd, _ = opt.update(grads, opt.init(state.params), state.params)
+    stepped = ck.params_to_state_dict(merge(optax.apply_updates(state.params, upd), const))
+    for k, ref in after.items():
+        assert _rel(stepped[k], ref) < 1e-4, k
+    # (2) the whole step with our own gradients; the 3 untouched tensors stay bit-equal
+    ours = ck.params_to_state_dict(merge(new.params, const))
+    for k, ref in after.items():
+        if np.array_equal(ref, torch_state[k]):
+            assert np.array_equal(ours[k], torch_state[k]), k
+            continue
+        # AdamW's first step is ~lr*sign(g): a gradient sign flipped by the kink moves an
+        # element by at most 2*lr; those are rare
+        err = np.abs(ours[k] - ref)
+        assert err.max() <= 2.05 * LR, k
+        assert np.mean(err > 1e-4 * np.abs(ref).max()) < 0.01, k
+    assert sum(not np.array_equal(ref, torch_state[k]) for k, ref in after.items()) == 18
+
+
+def _split_like(tree, like):
+    from train.step import partition
+
+    names = {"/".join(p) for p in ck.flatten(like)}
+    return partition(tree, names)
+
+
+def test_gradless_follows_stop_disp_grad():
+    from ps_jax import get_config
+    from train.step import gradless_paths
+
+    cfg = get_config("tiny")
+    with_stop = gradless_paths(cfg, True, freeze=("fnet/pretrained", "fnet/mono_head"))
+    without = gradless_paths(cfg, False, freeze=("fnet/pretrained", "fnet/mono_head"))
+    conf = {p for p in with_stop if p.startswith("conf_")}
+    assert len(conf) == 3 and not conf & without  # conf trains once the disparity is not detached
+    assert len(with_stop) == 17 and len(without) == 14
+
+
+def test_few_steps_reduce_loss():
+    from ps_jax import get_config
+    from ps_jax.model import init_params
+    from train.data.synthetic import SyntheticStereo
+    from train.step import StepConfig, init_state, make_step
+
+    cfg = get_config("tiny")
+    params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+    ds = SyntheticStereo(64, 128, max_disp=16, seed=3)
+    samples = [ds[i] for i in range(2)]
+    batch = {k: np.stack([np.asarray(s[k], np.float32) for s in samples]) for k in ("left", "right", "disp", "valid")}
+    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, freeze=())
+    state, const = init_state(params, cfg, sc)
+    step = jax.jit(make_step(cfg, sc), donate_argnums=0)
+    losses = []
+    for _ in range(30):
+        state, m = step(state, const, batch)
+        losses.append(float(m["loss"]))
+    first, last = np.mean(losses[:3]), np.mean(losses[-3:])
+    print(f"loss over 30 steps: first3 {first:.3f} -> last3 {last:.3f}")
+    assert last < 0.7 * first
+
+
+_MULTI = textwrap.dedent("""
+    import json, sys, time
+    import jax, numpy as np
+    from ps_jax import get_config
+    from ps_jax.model import init_params
+    from train import parallel
+    from train.data.synthetic import SyntheticStereo
+    from train.step import StepConfig, init_state, make_step, merge
+    assert jax.device_count() == 8, jax.devices()
+    cfg = get_config("tiny")
+    params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+    ds = SyntheticStereo(64, 64, max_disp=16, seed=5)
+    s = [ds[i] for i in range(8)]
+    batch = {k: np.stack([np.asarray(x[k], np.float32) for x in s]) for k in ("left", "right", "disp", "valid")}
+    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, freeze=())
+    out = {}
+    fsdp = int(sys.argv[1]) if len(sys.argv) > 1 else None
+    for n in (1, 8):
+        t = time.time()
+        state, const = init_state(params, cfg, sc)
+        mesh = parallel.make_mesh(n)
+        fn, ssh, csh = parallel.compile_step(make_step(cfg, sc), mesh, state, const, fsdp if n > 1 else None)
+        state, const = parallel.put(state, ssh), parallel.put(const, csh)
+        state, m = fn(state, const, parallel.shard_batch(batch, mesh))
+        out[n] = (float(m["loss"]), jax.device_get(state.params))
+        print(n, "devices:", round(time.time() - t, 1), "s", file=sys.stderr, flush=True)
+    l1, l8 = out[1][0], out[8][0]
+    p0 = jax.tree_util.tree_leaves(init_state(params, cfg, sc)[0].params)
+    a = jax.tree_util.tree_leaves(out[1][1]); b = jax.tree_util.tree_leaves(out[8][1])
+    # AdamW's first step is ~lr*sign(g): compare the updates as a whole, and element-wise in units of lr
+    du = np.sqrt(sum(float(np.sum((x - y).astype(np.float64) ** 2)) for x, y in zip(a, b)))
+    un = np.sqrt(sum(float(np.sum((x - z).astype(np.float64) ** 2)) for x, z in zip(a, p0)))
+    worst = max(float(np.abs(x - y).max()) for x, y in zip(a, b)) / sc.lr
+    flips = sum(int(np.sum(np.abs(x - y) > 0.01 * sc.lr)) for x, y in zip(a, b))
+    n = sum(x.size for x in a)
+    print(json.dumps({"loss1": l1, "loss8": l8, "update_rel": du / un, "max_diff_in_lr": worst,
+                      "elements_off_by_1pct_lr": flips, "elements": n}))
+""")
+
+
+def test_one_vs_eight_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8", PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", _MULTI], env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    print("1 vs 8 devices:", res)
+    assert abs(res["loss1"] - res["loss8"]) <= 1e-5 * abs(res["loss1"])
+    # measured: equal losses; 0.13 % of the elements (near-zero gradients whose sign the
+    # other reduction order flips) move by up to 2*lr, every other one agrees
+    assert res["max_diff_in_lr"] <= 2.05
+    assert res["elements_off_by_1pct_lr"] <= 5e-3 * res["elements"]
+
+
+def _train_cmd(run_dir, steps):
+    return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
+            f"--total_steps={steps}", "--crop=(64,128)", "--synth_size=(80,160)", "--synth_max_disp=20",
+            "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2", "--val_synthetic=0",
+            f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none", "--tensorboard=false"]
+
+
+def _losses(run_dir):
+    rows = [json.loads(l) for l in (Path(run_dir) / "metrics.jsonl").read_text().splitlines() if l.strip()]
+    return {r["step"]: r["loss"] for r in rows if "loss" in r}
+
+
+def test_kill_and_resume(tmp_path):
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    steps = 8
+    ref = tmp_path / "ref"
+    subprocess.run(_train_cmd(ref, steps), env=env, check=True, capture_output=True, timeout=600)
+    run = tmp_path / "run"
+    p = subprocess.Popen(_train_cmd(run, steps), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 600
+    # wait until checkpoint 4 is complete (orbax renames it into place) and step 5 is logged
+    while time.time() < deadline and p.poll() is None:
+        if (run / "ck" / "4").is_dir() and (run / "metrics.jsonl").exists() and 5 in _losses(run):
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "training ended before it could be killed"
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert max(_losses(run)) < steps
+    r = subprocess.run(_train_cmd(run, steps), env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    line = next(l for l in r.stdout.splitlines() if l.startswith("resumed"))
+    at = int(line.split()[-1])
+    assert at >= 4
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    resumed = [x for x in rows if "loss" in x][-(steps - at):]  # the resumed run's own rows
+    want = _losses(ref)
+    print(f"resumed at {at}:", [(x["step"], x["loss"], want[x["step"]]) for x in resumed])
+    assert [x["step"] for x in resumed] == list(range(at + 1, steps + 1))
+    for x in resumed:
+        assert x["loss"] == want[x["step"]]  # bitwise: same program, same state, same batches
+
+
+def test_sigterm_saves_and_exits(tmp_path):
+    run = tmp_path / "run"
+    p = subprocess.Popen(_train_cmd(run, 1000), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and not ((run / "metrics.jsonl").exists() and _losses(run)):
+        time.sleep(0.1)
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=300)
+    assert p.returncode == 0
+    last = max(_losses(run))
+    assert (run / "ck" / str(last)).is_dir() or (run / "ck" / str(last + 1)).is_dir(), out
