@@ -53,6 +53,9 @@ class PromptStereoConfig:
     dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16
     lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
     remat: bool = False  # jax.checkpoint the iteration body (training memory)
+    # Unroll the iteration scan: XLA:CPU runs the weight-gradient convolutions inside a
+    # while loop on a slow path (0.93 s vs 18 ms measured), so CPU training unrolls.
+    unroll: bool = False
 
     def __post_init__(self):
         problems = []

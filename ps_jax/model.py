@@ -157,7 +157,8 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters: int = 32, train
     if cfg.remat:
         body = jax.checkpoint(body)
     net0 = [n.astype(dt) for n in e["net_init"]]
-    (net, disp), ys = jax.lax.scan(body, (net0, e["disp_fused"]), None, length=iters)
+    (net, disp), ys = jax.lax.scan(body, (net0, e["disp_fused"]), None, length=iters,
+                                    unroll=bool(cfg.unroll))
     out = {"disp_iters": ys["disp"], "delta_iters": ys["delta"]}
     if train:
         out.update(init_disp_up=e["init_disp_up"], disp_up_iters=ys["disp_up"], disp=ys["disp_up"][-1])

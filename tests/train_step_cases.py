@@ -1,6 +1,6 @@
 # Not collected yet (pytest collects test_*.py): each case compiles the training step
 # for 1-2 minutes on a 2-core CPU and the file has not completed one verified run;
-# rename to test_train_step.py once the model exposes scan unrolling and it passes.
+# rename to test_train_step.py once it passes.
 """The training step against the original's one-step fixture, loss decrease, 1 vs 8
 devices, and kill -9 / resume of train/train.py."""
 from __future__ import annotations

@@ -17,7 +17,6 @@ weight decay ``p -= lr*wd*p`` plus ``p -= lr*mhat/(sqrt(vhat)+eps)``), which is 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 from typing import Any, Sequence
@@ -55,7 +54,7 @@ class StepConfig:
     stop_disp_grad: bool = True  # the original's detach of the disparity each iteration
     max_disp: int | None = None  # loss mask bound; None = the model's max_disp
     freeze: tuple = ORIGINAL_FREEZE
-    unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (see _unrolled)
+    unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (PromptStereoConfig.unroll)
 
 
 @jax.tree_util.register_dataclass
@@ -94,31 +93,12 @@ def merge(*trees):
     return ck.unflatten(flat)
 
 
-@contextlib.contextmanager
-def _unrolled(on):
-    """Trace ``jax.lax.scan`` with ``unroll=True`` while ``on``.
-
-    XLA:CPU leaves the weight-gradient convolutions inside a while loop in a naive
-    loop (measured 50x slower than the same convolution outside: 0.93 s vs 18 ms);
-    unrolling the refinement scan keeps them on the fast path. Accelerators do not
-    need it (and compile faster without).
-    """
-    if not on:
-        yield
-        return
-    scan = jax.lax.scan
-    jax.lax.scan = functools.partial(scan, unroll=True)
-    try:
-        yield
-    finally:
-        jax.lax.scan = scan
-
-
 def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, unroll=False):
     """Full params + batch {left, right [B,H,W,3] 0..255; disp, valid [B,H,W]} ->
     (loss [], metrics dict of [] and terms [iters+1])."""
-    with _unrolled(unroll):
-        out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
+    if unroll:
+        cfg = cfg.replace(unroll=True)
+    out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
     f32 = lambda x: x.astype(jnp.float32)  # bf16 compute: the loss is taken in float32
     md = cfg.max_disp if max_disp is None else max_disp
     return sequence_loss(f32(out["init_disp_up"]), f32(out["disp_up_iters"]), batch["disp"], batch["valid"], md)
