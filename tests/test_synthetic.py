@@ -62,3 +62,66 @@ def test_exact_match_and_occlusions_at_integer_disparities():
         assert same.mean() < 0.05 if occ.any() else True
         hidden += occ.sum()
     assert hidden > 0
+
+
+def test_photo_texture_is_the_photo_bilinear_and_mirrored():
+    from train.data.synthetic import _PhotoTexture
+
+    rng = np.random.default_rng(0)
+    photo = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    one, zero = np.ones(3, np.float32), np.zeros(3, np.float32)
+    tex = _PhotoTexture(photo, 1.0, 0.0, 0.0, 0.0, one, zero)
+    yy, xx = np.mgrid[0:20, 0:30]
+    got = tex(xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)).reshape(20, 30, 3)
+    np.testing.assert_array_equal(got, photo.astype(np.float32))
+    # half-way points are the mean of the neighbours
+    mid = tex(np.array([3.5]), np.array([4.0]))[0]
+    np.testing.assert_allclose(mid, (photo[4, 3].astype(np.float32) + photo[4, 4]) / 2, rtol=0, atol=1e-4)
+    # beyond the border the photo is mirrored: x = 29 + k shows column 29 - k, x = -k column k
+    right = tex(np.array([29.0 + 5, -5.0]), np.array([2.0, 2.0]))
+    np.testing.assert_array_equal(right, photo[2, [24, 5]].astype(np.float32))
+    # gain and bias act per channel
+    g, b = np.array([0.5, 1.0, 2.0], np.float32), np.array([1.0, -2.0, 3.0], np.float32)
+    np.testing.assert_allclose(_PhotoTexture(photo, 1.0, 0.0, 0.0, 0.0, g, b)(np.array([7.0]), np.array([3.0]))[0],
+                               photo[3, 7] * g + b, rtol=1e-6)
+
+
+def test_photo_scenes_match_exactly_and_show_photos():
+    from train.data.synthetic import SKIMAGE_PHOTOS, load_photos
+
+    assert not any("motorcycle" in f for f in SKIMAGE_PHOTOS)  # the demo's evaluation pair stays unseen
+    photos = load_photos("skimage")
+    assert len(photos) == len(SKIMAGE_PHOTOS) and all(p.ndim == 3 and p.shape[2] == 3 for p in photos)
+    assert max(max(p.shape[:2]) for p in photos) <= 768
+    for seed in range(3):
+        s = render_scene(np.random.default_rng(seed), 80, 160, 0, 32, noise=0.0, gain=0.0, integer=True,
+                         photos=photos, photo_prob=1.0)
+        d = s["disp"].astype(np.int64)
+        yy, xx = np.mgrid[0:80, 0:160]
+        v = s["valid"] > 0
+        np.testing.assert_array_equal(s["right"][yy[v], (xx - d)[v]], s["left"][v])
+    # slanted photo surfaces: the warp residue stays as small as with procedural textures
+    ds = SyntheticStereo(96, 192, max_disp=32, length=4, seed=2, noise=0.0, gain=0.0, photos="skimage", photo_prob=1.0)
+    for i in range(3):
+        s = ds[i]
+        v = s["valid"] > 0
+        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+    # a photo scene differs from the procedural scene of the same seed
+    plain = SyntheticStereo(96, 192, max_disp=32, length=4, seed=2, noise=0.0, gain=0.0)[0]
+    assert not np.array_equal(plain["left"], ds[0]["left"])
+
+
+def test_photo_errors_name_the_problem(tmp_path):
+    import pytest
+
+    from train.data.synthetic import load_photos
+
+    missing = tmp_path / "nope.png"
+    with pytest.raises(FileNotFoundError, match="nope.png"):
+        load_photos([missing])
+    cv2.imwrite(str(tmp_path / "small.png"), np.zeros((8, 40, 3), np.uint8))
+    with pytest.raises(ValueError, match="too small: 40x8"):
+        load_photos([tmp_path / "small.png"])
+    with pytest.raises(ValueError, match="'skimage' or a list"):
+        load_photos("imagenet")

@@ -120,7 +120,8 @@ def build_loader(tc, step):
         from train.data.synthetic import SyntheticStereo
 
         h, w = tc.synth_size
-        source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed)
+        source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed,
+                                 photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
     else:
         from train.data.readers import FileDataset, build_mix
 
@@ -150,7 +151,8 @@ def validate(tc, params, mcfg):
     if tc.val_synthetic:
         from train.data.synthetic import SyntheticStereo
 
-        ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1)
+        ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
+                             photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
         score("synthetic", ((s["left"], s["right"], s["disp"], s["valid"]) for s in map(ds.__getitem__, range(len(ds)))), 2.0)
     for name, root in tc.val_sets:
         if not Path(root).is_dir():

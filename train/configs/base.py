@@ -23,6 +23,8 @@ class TrainConfig:
     roots: dict = dataclasses.field(default_factory=dict)  # dataset name -> root folder
     synth_size: tuple = (256, 512)  # rendered size of the synthetic scenes, before augmenting
     synth_max_disp: float = 64.0
+    synth_photos: str | None = None  # 'skimage': some surfaces show scikit-image's sample photographs
+    synth_photo_prob: float = 0.5
     synth_length: int = 1_000_000
     crop: tuple = (384, 768)
     batch: int = 8  # global batch over all devices and hosts

@@ -14,6 +14,11 @@ so both views are point samples of the same functions:
 Hence ``left(x, y) == right(x - d(x, y), y)`` holds exactly wherever the left
 point is visible in the right view; ``valid`` marks those pixels (0 where the
 point is hidden behind a nearer surface or its match leaves the frame).
+
+Optionally some surfaces carry real photographs instead (``photos=``; "skimage"
+takes the sample photographs scikit-image ships, never its Motorcycle stereo pair,
+which is the demo's evaluation pair): real image statistics narrow the gap to real
+scenes, and a bilinear, mirror-tiled photo is still a continuous texture.
 """
 
 from __future__ import annotations
@@ -22,9 +27,50 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SyntheticStereo", "render_scene"]
+__all__ = ["SyntheticStereo", "render_scene", "load_photos", "SKIMAGE_PHOTOS"]
 
 _EPS = 1e-3  # disparity margin for "a different surface is in front"
+
+# scikit-image's bundled photographs (natural scenes, materials, microscopy, documents);
+# motorcycle_*.png are left out on purpose: that pair is what the demo evaluates on
+SKIMAGE_PHOTOS = ("astronaut.png", "brick.png", "camera.png", "cell.png", "chelsea.png", "coffee.png",
+                  "coins.png", "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png",
+                  "page.png", "retina.jpg", "rocket.jpg", "text.png")
+_PHOTO_SIDE = 768  # larger photos are shrunk to this longest side on load
+
+
+def load_photos(source):
+    """"skimage" or a sequence of image paths -> tuple of uint8 [h, w, 3] arrays."""
+    import cv2
+
+    if isinstance(source, str) and source == "skimage":
+        try:
+            from importlib.resources import files
+
+            base = files("skimage") / "data"
+        except ModuleNotFoundError:
+            raise RuntimeError("photo textures 'skimage' need scikit-image (pip install scikit-image)") from None
+        paths = [str(base / f) for f in SKIMAGE_PHOTOS]
+    elif isinstance(source, str):
+        raise ValueError(f"photos must be 'skimage' or a list of image paths, got {source!r}")
+    else:
+        paths = [str(p) for p in source]
+    out = []
+    for path in paths:
+        im = cv2.imread(path, cv2.IMREAD_COLOR)  # grey and RGBA files come back as 3-channel BGR
+        if im is None:
+            raise FileNotFoundError(f"cannot read photo texture {path}")
+        im = np.ascontiguousarray(im[..., ::-1])
+        side = max(im.shape[:2])
+        if side > _PHOTO_SIDE:
+            f = _PHOTO_SIDE / side
+            im = cv2.resize(im, (round(im.shape[1] * f), round(im.shape[0] * f)), interpolation=cv2.INTER_AREA)
+        if min(im.shape[:2]) < 16:
+            raise ValueError(f"photo texture {path} is too small: {im.shape[1]}x{im.shape[0]} (need 16 px a side)")
+        out.append(im)
+    if not out:
+        raise ValueError("no photo textures given")
+    return tuple(out)
 
 
 def _noise_octave(rng, cell, extent_h, extent_w, channels):
@@ -126,6 +172,55 @@ def _make_texture(rng, extent_h, extent_w, ox, oy):
     return _Texture(base, octaves[0], octaves[1:], tint, contrast, wave, ox, oy)
 
 
+def _mirror(t, n):
+    """Fold coordinates into [0, n-1] by mirror tiling (continuous across the seams)."""
+    period = 2.0 * (n - 1)
+    t = np.mod(t, period)
+    return np.where(t > n - 1, period - t, t)
+
+
+@dataclass
+class _PhotoTexture:
+    """A photograph on a surface: similarity-mapped, mirror-tiled, bilinear."""
+
+    photo: np.ndarray  # uint8 [h, w, 3]
+    scale: float  # texture pixels per image pixel
+    angle: float
+    ox: float
+    oy: float
+    gain: np.ndarray  # float32 [3]
+    bias: np.ndarray  # float32 [3]
+
+    def __call__(self, x, y):
+        """Evaluate at float64 points ``x, y`` [N]; returns float32 [N, 3] 0..255."""
+        h, w = self.photo.shape[:2]
+        ca, sa = np.cos(self.angle), np.sin(self.angle)
+        u = _mirror(self.scale * (ca * x + sa * y) + self.ox, w)
+        v = _mirror(self.scale * (-sa * x + ca * y) + self.oy, h)
+        iu = np.minimum(np.floor(u).astype(np.int64), w - 2)
+        iv = np.minimum(np.floor(v).astype(np.int64), h - 2)
+        fu = (u - iu).astype(np.float32)[:, None]
+        fv = (v - iv).astype(np.float32)[:, None]
+        flat = self.photo.reshape(h * w, 3)
+        i00 = iv * w + iu
+        g = lambda i: flat[i].astype(np.float32)
+        top = g(i00) + (g(i00 + 1) - g(i00)) * fu
+        bot = g(i00 + w) + (g(i00 + w + 1) - g(i00 + w)) * fu
+        return (top + (bot - top) * fv) * self.gain + self.bias
+
+
+def _make_photo_texture(rng, photos):
+    photo = photos[int(rng.integers(len(photos)))]
+    h, w = photo.shape[:2]
+    # 0.5x..2x the photo's own pixel size: magnified more, it would be a blur
+    scale = float(np.exp(rng.uniform(np.log(0.5), np.log(2.0))))
+    angle = float(rng.uniform(-np.pi, np.pi)) if rng.random() < 0.5 else 0.0
+    ox, oy = rng.uniform(0, 2 * (w - 1)), rng.uniform(0, 2 * (h - 1))
+    gain = (rng.uniform(0.6, 1.3) * (1.0 + 0.15 * rng.uniform(-1, 1, 3))).astype(np.float32)
+    bias = rng.uniform(-30, 30, 3).astype(np.float32)
+    return _PhotoTexture(photo, scale, angle, ox, oy, gain, bias)
+
+
 @dataclass
 class _Layer:
     """A planar surface ``d = a + b*x + c*y`` over a shape (None = everywhere)."""
@@ -134,7 +229,7 @@ class _Layer:
     b: float
     c: float
     shape: tuple | None
-    texture: _Texture
+    texture: object  # _Texture or _PhotoTexture
 
     def disp(self, x, y):
         return self.a + self.b * x + self.c * y
@@ -175,11 +270,12 @@ class _Layer:
         return out
 
 
-def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False):
+def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, photos=None, photo_prob=0.5):
     """Background plane then ``n_layers`` shapes; list of _Layer.
 
     slant: largest |dd/dx|, |dd/dy| of a layer; integer: frontal planes at whole
-    disparities (a check case where views match without interpolation).
+    disparities (a check case where views match without interpolation); photos:
+    uint8 [h, w, 3] arrays that each surface shows with probability photo_prob.
     """
     span = dmax - dmin
     q = 0.15 * span
@@ -191,7 +287,14 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False):
         u00, b, c = float(np.round(u00)), 0.0, 0.0
     extent_h, extent_w = h + 8, w + dmax + 16
     ox, oy = -8.0, -4.0
-    layers = [_Layer(u00, b, c, None, _make_texture(rng, extent_h, extent_w, ox, oy))]
+
+    def texture():
+        # the procedural path draws nothing extra, so scenes without photos stay as they were
+        if photos and rng.random() < photo_prob:
+            return _make_photo_texture(rng, photos)
+        return _make_texture(rng, extent_h, extent_w, ox, oy)
+
+    layers = [_Layer(u00, b, c, None, texture())]
     for _ in range(n_layers):
         kind = rng.choice(["ellipse", "rect", "poly"], p=[0.3, 0.35, 0.35])
         # sizes from small props to half the frame
@@ -217,7 +320,7 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False):
         if integer:
             d0, lb, lc = float(np.round(d0)), 0.0, 0.0
         a = d0 - lb * cx - lc * cy
-        tex = _make_texture(rng, extent_h, extent_w, ox, oy)
+        tex = texture()
         layers.append(_Layer(a, lb, lc, (kind, cx, cy, rx, ry, ang, extra), tex))
     return layers
 
@@ -251,8 +354,9 @@ def _shade(layers, idx, x, y):
 
 
 def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9), noise=1.5, gain=0.05,
-                 slant=0.25, integer=False):
-    """Render one scene (noise: sensor noise std; gain: max per-view gain change).
+                 slant=0.25, integer=False, photos=None, photo_prob=0.5):
+    """Render one scene (noise: sensor noise std; gain: max per-view gain change;
+    photos: optional uint8 [h, w, 3] textures, each surface's with photo_prob).
 
     Returns a dict with ``left``/``right`` uint8 [H, W, 3], ``disp`` float32
     [H, W] (left view, x_right = x_left - disp) and ``valid`` float32 [H, W].
@@ -262,7 +366,7 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
     x = xx.ravel().astype(np.float64)
     y = yy.ravel().astype(np.float64)
     nl = int(rng.integers(n_layers[0], n_layers[1] + 1))
-    layers = _make_scene(rng, h, w, float(min_disp), float(max_disp), nl, slant, integer)
+    layers = _make_scene(rng, h, w, float(min_disp), float(max_disp), nl, slant, integer, photos, photo_prob)
 
     li, ld, lx = _front(layers, lambda lay: x, y)
     ri, _, rx = _front(layers, lambda lay: lay.left_x(x, y), y)
@@ -299,11 +403,13 @@ class SyntheticStereo:
     """
 
     def __init__(self, height=256, width=512, min_disp=0.0, max_disp=64.0, length=100_000,
-                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05):
+                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05, photos=None, photo_prob=0.5):
         self.height, self.width = int(height), int(width)
         self.min_disp, self.max_disp = float(min_disp), float(max_disp)
         self.length, self.seed = int(length), int(seed)
         self.n_layers, self.noise, self.gain = tuple(n_layers), float(noise), float(gain)
+        # photos: None, "skimage" or image paths; read once, here, so a bad path fails at once
+        self.photos, self.photo_prob = load_photos(photos) if photos else None, float(photo_prob)
 
     def __len__(self):
         return self.length
@@ -313,7 +419,7 @@ class SyntheticStereo:
             raise IndexError(index)
         rng = np.random.default_rng([self.seed, 7, int(index)])
         out = render_scene(rng, self.height, self.width, self.min_disp, self.max_disp,
-                           self.n_layers, self.noise, self.gain)
+                           self.n_layers, self.noise, self.gain, photos=self.photos, photo_prob=self.photo_prob)
         out["sparse"] = False
         out["dilate"] = False
         return out
