@@ -1,8 +1,8 @@
-# Not collected yet (pytest collects test_*.py): each case compiles the training step
-# for 1-2 minutes on a 2-core CPU and the file has not completed one verified run;
-# rename to test_train_step.py once it passes.
 """The training step against the original's one-step fixture, loss decrease, 1 vs 8
-devices, and kill -9 / resume of train/train.py."""
+devices, and SIGKILL / SIGTERM / resume of train/train.py.
+
+Each distinct step program compiles for 1-2 minutes on a 2-core CPU, so the in-process
+cases share one compiled step and the train.py runs share a persistent XLA cache."""
 from __future__ import annotations
 
 import json
@@ -13,6 +13,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -48,18 +49,29 @@ def _rel(a, b):
     return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30))
 
 
-def test_one_step_matches_original():
-    from train.step import StepConfig, init_state, make_optimizer, make_step, merge
+@pytest.fixture(scope="module")
+def golden():
+    """The fixture's model and batch with one jitted step (lr fixed, 4 iterations)."""
+    from train.step import StepConfig, init_state, make_step
 
     params, cfg, torch_state, z = _fixture()
     sc = StepConfig(lr=LR, constant_lr=True, iters=4, max_disp=64)
     state, const = init_state(params, cfg, sc)
+    return SimpleNamespace(params=params, cfg=cfg, torch_state=torch_state, z=z, sc=sc, state=state, const=const,
+                           step=jax.jit(make_step(cfg, sc)))
+
+
+def test_one_step_matches_original(golden):
+    from train.step import make_optimizer, merge
+
+    params, cfg, torch_state, z, sc = golden.params, golden.cfg, golden.torch_state, golden.z, golden.sc
+    state, const = golden.state, golden.const
     # what gets no optimizer state: the frozen parts plus exactly the fixture's .grad-is-None tensors
     held = {k for k in ck.params_to_state_dict(const) if not k.startswith(("fnet.pretrained.", "fnet.mono_head."))}
     assert held == set(map(str, z["grad_no_grad_keys"]))
     assert set(ck.params_to_state_dict(state.params)) == {k[5:] for k in z if k.startswith("grad/")}
 
-    new, m = jax.jit(make_step(cfg, sc))(state, const, _batch(z))
+    new, m = golden.step(state, const, _batch(z))
     assert _rel(m["loss"], z["loss"]) < 1e-4
     assert _rel(m["terms"], z["loss_terms"]) < 1e-4
     for ours, ref in (("epe", "metric_EPE"), ("1px", "metric_1px"), ("3px", "metric_3px"), ("5px", "metric_5px")):
@@ -110,26 +122,20 @@ def test_gradless_follows_stop_disp_grad():
     assert len(with_stop) == 17 and len(without) == 14
 
 
-def test_few_steps_reduce_loss():
-    from ps_jax import get_config
-    from ps_jax.model import init_params
+def test_few_steps_reduce_loss(golden):
     from train.data.synthetic import SyntheticStereo
-    from train.step import StepConfig, init_state, make_step
 
-    cfg = get_config("tiny")
-    params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+    # synthetic pairs at the fixture's batch shape, so the compiled step is reused
     ds = SyntheticStereo(64, 128, max_disp=16, seed=3)
     samples = [ds[i] for i in range(2)]
     batch = {k: np.stack([np.asarray(s[k], np.float32) for s in samples]) for k in ("left", "right", "disp", "valid")}
-    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, freeze=())
-    state, const = init_state(params, cfg, sc)
-    step = jax.jit(make_step(cfg, sc), donate_argnums=0)
-    losses = []
+    state, losses = golden.state, []
     for _ in range(30):
-        state, m = step(state, const, batch)
+        state, m = golden.step(state, golden.const, batch)
         losses.append(float(m["loss"]))
     first, last = np.mean(losses[:3]), np.mean(losses[-3:])
     print(f"loss over 30 steps: first3 {first:.3f} -> last3 {last:.3f}")
+    assert np.all(np.isfinite(losses))
     assert last < 0.7 * first
 
 
@@ -189,55 +195,72 @@ def test_one_vs_eight_devices():
 def _train_cmd(run_dir, steps):
     return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
             f"--total_steps={steps}", "--crop=(64,128)", "--synth_size=(80,160)", "--synth_max_disp=20",
-            "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2", "--val_synthetic=0",
-            f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none", "--tensorboard=false"]
+            "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2",
+            "--val_synthetic=0", f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none",
+            "--tensorboard=false"]
 
 
-def _losses(run_dir):
-    rows = [json.loads(l) for l in (Path(run_dir) / "metrics.jsonl").read_text().splitlines() if l.strip()]
-    return {r["step"]: r["loss"] for r in rows if "loss" in r}
+def _rows(run_dir):
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:  # a line being written
+            break
+    return [r for r in rows if "loss" in r]
 
 
-def test_kill_and_resume(tmp_path):
+def _wait(p, ready, what, timeout=600):
+    deadline = time.time() + timeout
+    while time.time() < deadline and p.poll() is None and not ready():
+        time.sleep(0.02)
+    assert p.poll() is None, f"training ended before {what}"
+    assert ready(), f"timed out waiting for {what}"
+
+
+def test_sigkill_sigterm_and_resume(tmp_path):
+    # every run is the same program: the first compiles, the others load it from this cache
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
-    steps = 8
+    steps = 16
     ref = tmp_path / "ref"
-    subprocess.run(_train_cmd(ref, steps), env=env, check=True, capture_output=True, timeout=600)
+    r = subprocess.run(_train_cmd(ref, steps), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    want = {x["step"]: x["loss"] for x in _rows(ref)}
+    assert sorted(want) == list(range(1, steps + 1))
+
     run = tmp_path / "run"
+    # 1) SIGKILL once checkpoint 4 is in place (orbax renames it there when complete) and step 5 is logged
     p = subprocess.Popen(_train_cmd(run, steps), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 600
-    # wait until checkpoint 4 is complete (orbax renames it into place) and step 5 is logged
-    while time.time() < deadline and p.poll() is None:
-        if (run / "ck" / "4").is_dir() and (run / "metrics.jsonl").exists() and 5 in _losses(run):
-            break
-        time.sleep(0.05)
-    assert p.poll() is None, "training ended before it could be killed"
+    _wait(p, lambda: (run / "ck" / "4").is_dir() and any(x["step"] == 5 for x in _rows(run)), "checkpoint 4")
     p.send_signal(signal.SIGKILL)
     p.wait()
-    assert max(_losses(run)) < steps
-    r = subprocess.run(_train_cmd(run, steps), env=env, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    line = next(l for l in r.stdout.splitlines() if l.startswith("resumed"))
-    at = int(line.split()[-1])
-    assert at >= 4
-    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
-    resumed = [x for x in rows if "loss" in x][-(steps - at):]  # the resumed run's own rows
-    want = _losses(ref)
-    print(f"resumed at {at}:", [(x["step"], x["loss"], want[x["step"]]) for x in resumed])
-    assert [x["step"] for x in resumed] == list(range(at + 1, steps + 1))
-    for x in resumed:
-        assert x["loss"] == want[x["step"]]  # bitwise: same program, same state, same batches
+    killed = len(_rows(run))
+    assert max(x["step"] for x in _rows(run)) < steps
 
-
-def test_sigterm_saves_and_exits(tmp_path):
-    run = tmp_path / "run"
-    p = subprocess.Popen(_train_cmd(run, 1000), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    deadline = time.time() + 600
-    while time.time() < deadline and not ((run / "metrics.jsonl").exists() and _losses(run)):
-        time.sleep(0.1)
+    # 2) resume, then SIGTERM after its first step: it must save where it is and exit 0
+    p = subprocess.Popen(_train_cmd(run, steps), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait(p, lambda: len(_rows(run)) > killed, "the resumed run's first step")
     p.send_signal(signal.SIGTERM)
-    out, _ = p.communicate(timeout=300)
-    assert p.returncode == 0
-    last = max(_losses(run))
-    assert (run / "ck" / str(last)).is_dir() or (run / "ck" / str(last + 1)).is_dir(), out
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-3000:]
+    first = int(next(l for l in out.splitlines() if l.startswith("resumed")).split()[-1])
+    assert first >= 4
+    termed = _rows(run)[killed:]
+    at = termed[-1]["step"]
+    assert f"signal {int(signal.SIGTERM)}: saved step {at}, exiting" in out, out[-2000:]
+    assert at < steps and (run / "ck" / str(at)).is_dir()
+
+    # 3) resume from the SIGTERM checkpoint and finish
+    r = subprocess.run(_train_cmd(run, steps), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"at step {at}" in next(l for l in r.stdout.splitlines() if l.startswith("resumed"))
+    rows = termed + _rows(run)[killed + len(termed):]
+    print(f"killed after step {killed}, resumed at {first}, SIGTERM saved {at}:",
+          [(x["step"], x["loss"], want[x["step"]]) for x in rows])
+    assert [x["step"] for x in rows] == list(range(first + 1, steps + 1))
+    for x in rows:
+        assert x["loss"] == want[x["step"]]  # bitwise: same program, same state, same batches
