@@ -10,6 +10,7 @@ checkpoint is never a broken one. Kept: the last ``keep`` plus the best by
 
 from __future__ import annotations
 
+import os
 import signal
 
 import jax
@@ -48,7 +49,8 @@ class Checkpointer:
                                      keep_checkpoints_without_metrics=False))
         opts = ocp.CheckpointManagerOptions(preservation_policy=pp.AnyPreservationPolicy(policies),
                                             enable_async_checkpointing=async_save, create=True)
-        self.manager = ocp.CheckpointManager(directory, options=opts, item_names=("state", "const", "meta"))
+        # orbax's tensorstore writer wants an absolute path; configs give relative ones
+        self.manager = ocp.CheckpointManager(os.path.abspath(directory), options=opts, item_names=("state", "const", "meta"))
 
     def latest_step(self):
         return self.manager.latest_step()

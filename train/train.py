@@ -120,8 +120,11 @@ def build_loader(tc, step):
         from train.data.synthetic import SyntheticStereo
 
         h, w = tc.synth_size
-        source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed,
-                                 photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
+        try:
+            source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed,
+                                     photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
+        except (RuntimeError, OSError, ValueError) as e:  # photo textures missing or unreadable
+            raise SystemExit(f"--synth_photos={tc.synth_photos}: {e}") from None
     else:
         from train.data.readers import FileDataset, build_mix
 
