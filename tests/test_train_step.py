@@ -193,6 +193,8 @@ def test_one_vs_eight_devices():
 
 
 def _train_cmd(run_dir, steps):
+    # relative folders, as the configs give them (run from the test's tmp folder)
+    run_dir = run_dir.name
     return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
             f"--total_steps={steps}", "--crop=(64,128)", "--synth_size=(80,160)", "--synth_max_disp=20",
             "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2",
@@ -227,14 +229,15 @@ def test_sigkill_sigterm_and_resume(tmp_path):
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
     steps = 16
     ref = tmp_path / "ref"
-    r = subprocess.run(_train_cmd(ref, steps), env=env, capture_output=True, text=True, timeout=900)
+    r = subprocess.run(_train_cmd(ref, steps), env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     want = {x["step"]: x["loss"] for x in _rows(ref)}
     assert sorted(want) == list(range(1, steps + 1))
 
     run = tmp_path / "run"
     # 1) SIGKILL once checkpoint 4 is in place (orbax renames it there when complete) and step 5 is logged
-    p = subprocess.Popen(_train_cmd(run, steps), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(_train_cmd(run, steps), env=env, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
     _wait(p, lambda: (run / "ck" / "4").is_dir() and any(x["step"] == 5 for x in _rows(run)), "checkpoint 4")
     p.send_signal(signal.SIGKILL)
     p.wait()
@@ -242,7 +245,8 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     assert max(x["step"] for x in _rows(run)) < steps
 
     # 2) resume, then SIGTERM after its first step: it must save where it is and exit 0
-    p = subprocess.Popen(_train_cmd(run, steps), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(_train_cmd(run, steps), env=env, cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
     _wait(p, lambda: len(_rows(run)) > killed, "the resumed run's first step")
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=300)
@@ -255,7 +259,7 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     assert at < steps and (run / "ck" / str(at)).is_dir()
 
     # 3) resume from the SIGTERM checkpoint and finish
-    r = subprocess.run(_train_cmd(run, steps), env=env, capture_output=True, text=True, timeout=900)
+    r = subprocess.run(_train_cmd(run, steps), env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"at step {at}" in next(l for l in r.stdout.splitlines() if l.startswith("resumed"))
     rows = termed + _rows(run)[killed + len(termed):]
