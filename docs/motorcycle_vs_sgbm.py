@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from ps_jax.cli import load_motorcycle
+from ps_jax.metrics import image_metrics
 
 
 def sgbm(left, right, num_disp=64, block=5):
@@ -35,9 +36,10 @@ def sgbm(left, right, num_disp=64, block=5):
 
 def score(pred, gt, keep=None):
     """-> (EPE px, Bad-2 %, share of GT pixels scored) over finite GT (and ``keep``)."""
-    valid = np.isfinite(gt) if keep is None else np.isfinite(gt) & keep
-    err = np.abs(pred[valid] - gt[valid])
-    return float(err.mean()), float(100 * (err > 2).mean()), float(valid.sum() / np.isfinite(gt).sum())
+    known = np.isfinite(gt)
+    valid = known if keep is None else known & keep
+    r = image_metrics(pred, np.where(known, gt, 0.0), valid, threshold=2.0)
+    return r.epe, r.bad, r.valid_pixels / int(known.sum())
 
 
 def main(argv=None):

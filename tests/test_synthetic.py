@@ -115,10 +115,11 @@ def test_photo_scenes_match_exactly_and_show_photos():
 def test_photo_errors_name_the_problem(tmp_path):
     import pytest
 
+    from ps_jax.io import ImageReadError
     from train.data.synthetic import load_photos
 
     missing = tmp_path / "nope.png"
-    with pytest.raises(FileNotFoundError, match="nope.png"):
+    with pytest.raises(ImageReadError, match="nope.png"):
         load_photos([missing])
     cv2.imwrite(str(tmp_path / "small.png"), np.zeros((8, 40, 3), np.uint8))
     with pytest.raises(ValueError, match="too small: 40x8"):

@@ -43,6 +43,8 @@ def load_photos(source):
     """"skimage" or a sequence of image paths -> tuple of uint8 [h, w, 3] arrays."""
     import cv2
 
+    from ps_jax.io import read_image
+
     if isinstance(source, str) and source == "skimage":
         try:
             from importlib.resources import files
@@ -57,10 +59,7 @@ def load_photos(source):
         paths = [str(p) for p in source]
     out = []
     for path in paths:
-        im = cv2.imread(path, cv2.IMREAD_COLOR)  # grey and RGBA files come back as 3-channel BGR
-        if im is None:
-            raise FileNotFoundError(f"cannot read photo texture {path}")
-        im = np.ascontiguousarray(im[..., ::-1])
+        im = read_image(path)  # RGB uint8; grey tiled, alpha dropped; errors name the file
         side = max(im.shape[:2])
         if side > _PHOTO_SIDE:
             f = _PHOTO_SIDE / side
