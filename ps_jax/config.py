@@ -8,6 +8,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Tuple
 
+RECURRENT_UNITS = ("pru", "convgru")
+# Fields that change the weights' meaning: a checkpoint of one value refuses another.
+VARIANT_FIELDS = ("recurrent_unit", "structure_prompt", "motion_prompt", "fusion", "pru_init",
+                  "prompt_block", "features", "out_channels", "feat_dim", "stem_dim", "gwc_group",
+                  "corr_levels", "corr_radius")
+
 
 @dataclasses.dataclass(frozen=True)
 class ViTConfig:
@@ -49,6 +55,13 @@ class PromptStereoConfig:
     corr_levels: int = 2
     corr_radius: int = 4
     n_downsample: int = 2
+    # Architecture variants (the paper's ablations); the defaults are the released model.
+    recurrent_unit: str = "pru"  # pru | convgru (the RAFT-Stereo / IGEV multi-level ConvGRU)
+    structure_prompt: bool = True  # structure cue (mono feature + |norm mono - norm stereo|)
+    motion_prompt: bool = True  # the PRU's motion-cue residual (the gate always sees motion)
+    fusion: str = "aif"  # aif (Affine-Invariant Fusion) | none (init_disp enters unfused)
+    pru_init: str = "dav2"  # dav2 (PRU level i from DAv2 refinenet{i+1}) | random
+    prompt_block: str = "separate"  # separate | merged | zero_init residual prompt blocks
     # Runtime options (not part of the weights).
     dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16
     lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
@@ -71,6 +84,18 @@ class PromptStereoConfig:
             problems.append(f"dtype={self.dtype!r} must be 'float32' or 'bfloat16'")
         if self.lookup not in ("gather", "tent"):
             problems.append(f"lookup={self.lookup!r} must be 'gather' or 'tent'")
+        for field, allowed in (("recurrent_unit", RECURRENT_UNITS), ("fusion", ("aif", "none")),
+                               ("pru_init", ("dav2", "random")),
+                               ("prompt_block", ("separate", "merged", "zero_init"))):
+            if getattr(self, field) not in allowed:
+                problems.append(f"{field}={getattr(self, field)!r} must be one of {', '.join(allowed)}")
+        if self.recurrent_unit == "convgru":
+            if not self.motion_prompt:
+                problems.append("recurrent_unit='convgru' needs motion_prompt=True (the motion "
+                                "features are the GRU's input)")
+            if self.prompt_block != "separate" or self.pru_init != "dav2":
+                problems.append("prompt_block and pru_init describe the PRU; leave them at their "
+                                "defaults with recurrent_unit='convgru'")
         if problems:
             raise ValueError("invalid PromptStereoConfig: " + "; ".join(problems))
 
@@ -81,7 +106,13 @@ class PromptStereoConfig:
 
     @property
     def corr_channels(self) -> int:
-        return (self.gwc_group + 1) * (2 * self.corr_radius + 1) * self.corr_levels
+        """Channels of one lookup of the combined volume (owned by cost_volume.py)."""
+        from .cost_volume import CostVolume
+        return CostVolume.channels(self.gwc_group, self.corr_radius, self.corr_levels)
+
+    def variant(self) -> dict:
+        """The architecture fields that decide which tensors exist and what they mean."""
+        return {k: getattr(self, k) for k in VARIANT_FIELDS}
 
     @property
     def mask_channels(self) -> int:
@@ -112,6 +143,25 @@ PRESETS = {
         gwc_group=4,
     ),
 }
+
+
+# The rows of the paper's ablation tables as variants of a base config. Module
+# effectiveness: the ConvGRU baseline, then PRU, the prompts and AIF added one by one.
+# PRU design: initialisation and the form of the prompt blocks.
+ABLATIONS = {
+    "convgru": dict(recurrent_unit="convgru", structure_prompt=False, fusion="none"),
+    "pru-noprompt": dict(structure_prompt=False, motion_prompt=False, fusion="none"),
+    "pru-motion": dict(structure_prompt=False, fusion="none"),
+    "pru-prompts": dict(fusion="none"),
+    "full": dict(),
+    "pru-random-init": dict(pru_init="random"),
+    "prompt-merged": dict(prompt_block="merged"),
+    "prompt-zero-init": dict(prompt_block="zero_init"),
+}
+for _base in ("tiny", "small", "vitl"):
+    for _row, _fields in ABLATIONS.items():
+        if _row != "full":
+            PRESETS[f"{_base}-{_row}"] = PRESETS[_base].replace(**_fields)
 
 
 def get_config(preset) -> PromptStereoConfig:

@@ -1,5 +1,11 @@
-"""Cost volumes: group-wise correlation, the 3-D hourglass with feature attention,
-disparity regression, all-pairs correlation and the combined-volume lookup.
+"""The combined cost volume as one object.
+
+`build_cost_volume` (called inside the parent module's compact scope, so its layers
+are the checkpoint's top-level `hourglass` and `classifier`) makes the group-wise
+correlation, filters it into the geometry encoding volume (GEV), regresses the initial
+disparity and adds the all-pairs correlation (APC); the returned `CostVolume` owns the
+pyramids, its channel count and `lookup(disp)`. Change the volume here and nothing
+else moves.
 
 Volumes are `[B,D,h,w,C]` (NDHWC); the lookup pyramids are `[B,h,w,G,D]` and
 `[B,h,w,W]` so that sampling runs along the last axis.
@@ -9,11 +15,58 @@ from __future__ import annotations
 from typing import Sequence
 
 import flax.linen as nn
+import flax.struct
 import jax
 import jax.numpy as jnp
 
 from . import ops
 from .layers import BasicConv, Conv
+
+
+@flax.struct.dataclass
+class CostVolume:
+    """The combined volume, built once per pair; a pytree, so it crosses `jit`/`scan`.
+
+    gev_pyr: [`[B,h,w,G,D/2^i]`], apc_pyr: [`[B,h,w,W/2^i]`], i = 0..levels-1.
+    The full-resolution volumes and the regression are kept for inspection.
+    """
+
+    gev_pyr: list
+    apc_pyr: list
+    gwc: jax.Array  # `[B,D,h,w,G]`
+    gev: jax.Array  # `[B,D,h,w,G]`
+    cost_logits: jax.Array  # `[B,D,h,w]`
+    init_disp: jax.Array  # `[B,h,w]` 1/4-res px
+    apc: jax.Array  # `[B,h,w,W]`
+    radius: int = flax.struct.field(pytree_node=False, default=4)
+    mode: str = flax.struct.field(pytree_node=False, default="gather")
+
+    @staticmethod
+    def channels(groups: int, radius: int, levels: int) -> int:
+        """Channels of one lookup: (G GEV taps + 1 APC tap) x (2r+1) offsets x levels."""
+        return (groups + 1) * (2 * radius + 1) * levels
+
+    @property
+    def num_channels(self) -> int:
+        return self.channels(self.gev_pyr[0].shape[3], self.radius, len(self.gev_pyr))
+
+    def lookup(self, disp):
+        """disp `[B,h,w]` (1/4-res px) -> `[B,h,w,num_channels]`."""
+        return lookup(self.gev_pyr, self.apc_pyr, disp, self.radius, self.mode)
+
+
+def build_cost_volume(match_left, match_right, left_feats: Sequence, num_disp: int, groups: int,
+                      levels: int, radius: int, mode: str = "gather") -> CostVolume:
+    """Matching features `[B,h,w,C]` and the left features [f4..f32] -> `CostVolume`.
+    Must run inside a Linen module's compact method (it creates `hourglass` and
+    `classifier` there)."""
+    gwc = gwc_volume(match_left, match_right, num_disp, groups)
+    gev = Hourglass(groups, name="hourglass")(gwc, left_feats)
+    cost = Conv(1, 3, padding=1, use_bias=False, ndim=3, name="classifier")(gev)[..., 0]
+    apc = all_pairs_correlation(match_left, match_right)
+    gev_pyr, apc_pyr = build_pyramids(gev, apc, levels)
+    return CostVolume(gev_pyr=gev_pyr, apc_pyr=apc_pyr, gwc=gwc, gev=gev, cost_logits=cost,
+                      init_disp=disparity_regression(cost), apc=apc, radius=radius, mode=mode)
 
 
 def gwc_volume(left, right, num_disp: int, groups: int):
@@ -79,20 +132,20 @@ class Hourglass(nn.Module):
 
 def disparity_regression(logits):
     """`[B,D,h,w]` cost -> expected disparity `[B,h,w]` (1/4-res pixels)."""
-    p = jax.nn.softmax(logits.astype(jnp.float32), axis=1)
-    d = jnp.arange(logits.shape[1], dtype=jnp.float32)
+    p = jax.nn.softmax(ops.at_least_f32(logits), axis=1)
+    d = jnp.arange(logits.shape[1], dtype=p.dtype)
     return jnp.einsum("bdhw,d->bhw", p, d, precision=ops.HIGHEST)
 
 
 def all_pairs_correlation(left, right):
     """left/right `[B,h,w,C]` -> `[B,h,w(x1),w(x2)]`, the plain dot product over C."""
-    return jnp.einsum("bhxc,bhyc->bhxy", left.astype(jnp.float32), right.astype(jnp.float32),
+    return jnp.einsum("bhxc,bhyc->bhxy", ops.at_least_f32(left), ops.at_least_f32(right),
                       precision=ops.HIGHEST)
 
 
 def build_pyramids(gev, apc, levels: int):
     """gev `[B,D,h,w,G]`, apc `[B,h,w,W]` -> lists of `[B,h,w,G,D/2^i]` and `[B,h,w,W/2^i]`."""
-    g = [jnp.transpose(gev.astype(jnp.float32), (0, 2, 3, 4, 1))]
+    g = [jnp.transpose(ops.at_least_f32(gev), (0, 2, 3, 4, 1))]
     a = [apc]
     for _ in range(1, levels):
         g.append(ops.avg_pool_pairs(g[-1], axis=4))
@@ -107,9 +160,9 @@ def lookup(gev_pyr, apc_pyr, disp, radius: int, mode: str = "gather"):
     dx = -r..r (not scaled per level). Channels: [GEV0 (g-major), APC0, GEV1, APC1, ...].
     """
     b, h, w = disp.shape
-    dx = jnp.arange(-radius, radius + 1, dtype=jnp.float32)
-    xs = jnp.arange(w, dtype=jnp.float32)[None, None, :, None]
-    d = disp.astype(jnp.float32)[..., None]
+    d = ops.at_least_f32(disp)[..., None]
+    dx = jnp.arange(-radius, radius + 1, dtype=d.dtype)
+    xs = jnp.arange(w, dtype=d.dtype)[None, None, :, None]
     out = []
     for i, (gv, ap) in enumerate(zip(gev_pyr, apc_pyr)):
         s = float(2 ** i)

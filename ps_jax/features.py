@@ -67,7 +67,7 @@ def spx_branch(match_left, stem0, s0: int, s1: int):
     x = BasicConv(s1, 3, 1, 1, act="relu", name="spx_4_1")(x)  # the second one is ReLU
     x = Conv2x(s0, name="spx_2")(x, stem0)
     logits = ConvTranspose(9, 4, 2, 1, name="spx")(x)
-    return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
+    return jax.nn.softmax(ops.at_least_f32(logits), axis=-1)
 
 
 class Conv2x(nn.Module):

@@ -25,7 +25,8 @@ def fmap_sampler(ctx_right: Sequence, disp):
 
 
 def affine_invariant_fusion(init_disp, mono_depth, conf):
-    """init_disp, mono_depth, conf `[B,h,w]` -> (fused disparity, norm_depth, aligned).
+    """init_disp, mono_depth, conf `[B,h,w]` -> (fused disparity, norm_depth, aligned,
+    scale `[B]`, shift `[B]` of init_disp).
 
     The mono depth is median/MAD-normalised, re-scaled with the initial disparity's
     own median/MAD, and blended by the confidence.
@@ -34,4 +35,4 @@ def affine_invariant_fusion(init_disp, mono_depth, conf):
     _, scale, shift = ops.normalize_disparity(init_disp)
     aligned = norm_depth * scale[:, None, None] + shift[:, None, None]
     fused = conf * init_disp + (1 - conf) * aligned
-    return fused, norm_depth, aligned
+    return fused, norm_depth, aligned, scale, shift

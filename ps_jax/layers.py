@@ -40,19 +40,21 @@ class Conv(nn.Module):
     padding: int = 0
     use_bias: bool = True
     ndim: int = 2
+    zero_init: bool = False  # kernel and bias start at 0 (a residual branch that starts closed)
 
     @nn.compact
     def __call__(self, x):
         k = _tuple(self.kernel_size, self.ndim)
         cin = x.shape[-1]
         fan_in = cin * math.prod(k)
-        kernel = self.param("kernel", torch_uniform(fan_in), k + (cin, self.features))
+        init = nn.initializers.zeros if self.zero_init else torch_uniform(fan_in)
+        kernel = self.param("kernel", init, k + (cin, self.features))
         if self.ndim == 3:
             y = ops.conv3d(x, kernel, self.stride, self.padding)
         else:
             y = ops.conv2d(x, kernel, self.stride, self.padding)
         if self.use_bias:
-            y = y + self.param("bias", torch_uniform(fan_in), (self.features,)).astype(y.dtype)
+            y = y + self.param("bias", init, (self.features,)).astype(y.dtype)
         return y
 
 
@@ -135,7 +137,7 @@ class LayerNorm(nn.Module):
         c = x.shape[-1]
         scale = self.param("scale", nn.initializers.ones, (c,))
         bias = self.param("bias", nn.initializers.zeros, (c,))
-        xf = x.astype(jnp.float32)
+        xf = ops.at_least_f32(x)
         mean = jnp.mean(xf, -1, keepdims=True)
         var = jnp.mean(jnp.square(xf - mean), -1, keepdims=True)
         y = (xf - mean) * jax.lax.rsqrt(var + self.eps) * scale + bias

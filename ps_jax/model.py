@@ -1,13 +1,14 @@
 """The PromptStereo forward pass.
 
-`Encoder` (a Linen module) computes everything that runs once per pair; the
-refinement is `jax.lax.scan` over `UpdateBlock` applied functionally, so the whole
-model is `forward(params, cfg, left, right, iters)`: plain param dicts in,
-arrays out.
+`InitialStage` (a Linen module) computes everything that runs once per pair: the
+features, the cost volume, the initial disparity with its fusion, and the inputs of
+the recurrent unit. The refinement is `recurrent.refine` over the unit that
+`build_recurrent_unit(cfg)` names, so the whole model is
+`forward(params, cfg, left, right, iters)`: plain param dicts in, arrays out.
 """
 from __future__ import annotations
 
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import flax.linen as nn
 import jax
@@ -15,18 +16,17 @@ import jax.numpy as jnp
 
 from . import ops
 from .config import PromptStereoConfig
-from .cost_volume import (Hourglass, all_pairs_correlation, build_pyramids, disparity_regression,
-                          gwc_volume, lookup)
+from .cost_volume import build_cost_volume
 from .dpt import DPTHead
 from .features import FeatTransfer, conv_head, spx_branch, stem
 from .fusion import affine_invariant_fusion, fmap_sampler
-from .layers import Conv
-from .pru import UpdateBlock
+from .recurrent import UnitInputs, build_recurrent_unit, first_step_internals, refine
 from .upsample import context_upsample, convex_upsample
-from .vit import DinoVisionTransformer
+from .vit import DinoVisionTransformer, interpolate_pos_embed
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
+UNIT = "update_block"  # the recurrent unit's params (torch prefix `update_block.`)
 
 
 def normalize_image(img):
@@ -35,9 +35,14 @@ def normalize_image(img):
     runs on the raw 0..255 values."""
     h, w = img.shape[1:3]
     small = ops.resize_bilinear_ac(img, h * 7 // 8, w * 7 // 8)
-    mean = jnp.asarray(_MEAN, jnp.float32)
-    std = jnp.asarray(_STD, jnp.float32)
+    mean = jnp.asarray(_MEAN, img.dtype)
+    std = jnp.asarray(_STD, img.dtype)
     return (img / 255.0 - mean) / std, (small / 255.0 - mean) / std
+
+
+def refine_levels(cfg: PromptStereoConfig) -> int:
+    """Hidden-state levels the recurrent unit takes (the PRU 4, the ConvGRU 3)."""
+    return 4 if cfg.recurrent_unit == "pru" else 3
 
 
 class FNet(nn.Module):
@@ -59,9 +64,11 @@ class FNet(nn.Module):
                     dpt_stereo=paths, feats=feats)
 
 
-class Encoder(nn.Module):
+class InitialStage(nn.Module):
     """Everything before the iterations. left/right `[B,H,W,3]` RGB 0..255 with H, W
-    multiples of 32 -> a dict of named stages (disparities in 1/4-res px)."""
+    multiples of 32 -> a dict of named stages (disparities in 1/4-res px), with
+    "volume" (the `CostVolume`), "disp0" (the disparity entering iteration 0) and
+    "unit_inputs" (`UnitInputs`)."""
 
     cfg: PromptStereoConfig
 
@@ -70,33 +77,43 @@ class Encoder(nn.Module):
         cfg = self.cfg
         dt = jnp.dtype(cfg.dtype)
         b = left.shape[0]
-        stem_l, vit_l = normalize_image(left.astype(jnp.float32))
-        stem_r, vit_r = normalize_image(right.astype(jnp.float32))
+        stem_l, vit_l = normalize_image(ops.at_least_f32(left))
+        stem_r, vit_r = normalize_image(ops.at_least_f32(right))
         vit_in = jnp.concatenate([vit_l, vit_r], 0).astype(dt)
         out = FNet(cfg, name="fnet")(vit_in, b)
         feats = out["feats"]
-        stems = stem(jnp.concatenate([stem_l, stem_r], 0).astype(dt), cfg.stem_dim)
+        stem_in = jnp.concatenate([stem_l, stem_r], 0)
+        stems = stem(stem_in.astype(dt), cfg.stem_dim)
         match = conv_head(jnp.concatenate([feats[0], stems[1]], -1), cfg.feat_dim[0], "desc")
         match_l, match_r = match[:b], match[b:]
         left_feats = [f[:b] for f in feats]
+        volume = build_cost_volume(match_l, match_r, left_feats, cfg.num_disp, cfg.gwc_group,
+                                   cfg.corr_levels, cfg.corr_radius, cfg.lookup)
+        init_disp = volume.init_disp
 
-        gwc = gwc_volume(match_l, match_r, cfg.num_disp, cfg.gwc_group)
-        gev = Hourglass(cfg.gwc_group, name="hourglass")(gwc, left_feats)
-        cost = Conv(1, 3, padding=1, use_bias=False, ndim=3, name="classifier")(gev)[..., 0]
-        init_disp = disparity_regression(cost)
-
+        n = refine_levels(cfg)
         ctx = [conv_head(jnp.concatenate([feats[i], stems[i + 1]], -1), cfg.features, f"cnet_{i}")
-               for i in range(4)]
+               for i in range(n)]
         warped = fmap_sampler([c[b:] for c in ctx], init_disp)
         net = [conv_head(jnp.concatenate([ctx[i][:b], warped[i]], -1), cfg.features, f"hnet_{i}")
-               for i in range(4)]
-        conf = jax.nn.sigmoid(conv_head(jnp.concatenate([ctx[0][:b], warped[0]], -1), 1, "conf")
-                              .astype(jnp.float32))[..., 0]
-        disp0, norm_depth, aligned = affine_invariant_fusion(init_disp, out["mono_depth"].astype(jnp.float32), conf)
-        out.update(stems=stems, match_left=match_l, match_right=match_r, gwc_volume=gwc, gev=gev,
-                   cost_logits=cost, init_disp=init_disp, ctx_stereo=ctx, warped_ctx_right=warped,
-                   net_init=net, conf=conf, norm_depth=norm_depth, aligned_depth=aligned,
-                   disp_fused=disp0, apc=all_pairs_correlation(match_l, match_r))
+               for i in range(n)]
+        mono_depth = ops.at_least_f32(out["mono_depth"])
+        if cfg.fusion == "aif":
+            conf = jax.nn.sigmoid(ops.at_least_f32(
+                conv_head(jnp.concatenate([ctx[0][:b], warped[0]], -1), 1, "conf")))[..., 0]
+            disp0, norm_depth, aligned, scale, shift = affine_invariant_fusion(init_disp, mono_depth, conf)
+            out.update(conf=conf, aligned_depth=aligned, disp_fused=disp0, init_scale=scale, init_shift=shift)
+        else:  # the initial disparity enters the refinement unfused
+            norm_depth = ops.normalize_disparity(mono_depth)[0]
+            disp0 = init_disp
+        out.update(vit_input=vit_in, stem_input=stem_in, stems=stems, match_left=match_l,
+                   match_right=match_r, gwc_volume=volume.gwc, gev=volume.gev,
+                   cost_logits=volume.cost_logits, init_disp=init_disp, ctx_stereo=ctx,
+                   warped_ctx_right=warped, net_init=net, norm_depth=norm_depth, apc=volume.apc,
+                   volume=volume, disp0=disp0,
+                   unit_inputs=UnitInputs(net_init=[x.astype(dt) for x in net],
+                                          ctx_left=[c[:b].astype(dt) for c in ctx],
+                                          mono_ctx=out["mono_ctx"].astype(dt), norm_depth=norm_depth))
         if train or self.is_initializing():
             spx = spx_branch(match_l, stems[0][:b], cfg.stem_dim[0], cfg.stem_dim[1])
             out.update(spx_pred=spx, init_disp_up=context_upsample(4.0 * init_disp, spx))
@@ -104,67 +121,66 @@ class Encoder(nn.Module):
 
 
 def split_params(params):
-    """Top-level param dict -> (encoder params, update-block params)."""
-    enc = {k: v for k, v in params.items() if k != "update_block"}
-    return enc, params["update_block"]
+    """Top-level param dict -> (initial-stage params, recurrent-unit params)."""
+    return {k: v for k, v in params.items() if k != UNIT}, params[UNIT]
+
+
+def _zeros_like(shapes):
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
 
 def init_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128) -> Dict[str, Any]:
-    """Fresh parameters with PyTorch's default initialisation (plain nested dict)."""
+    """Fresh parameters with PyTorch's default initialisation (plain nested dict). The
+    unit's init inputs take their shapes from `jax.eval_shape` of the initial stage."""
     k1, k2 = jax.random.split(key)
     img = jnp.zeros((1, height, width, 3), jnp.float32)
-    enc = Encoder(cfg).init(k1, img, img, True)["params"]
-    h, w, f = height // 4, width // 4, cfg.features
-    net = [jnp.zeros((1, h >> i, w >> i, f)) for i in range(4)]
-    z = jnp.zeros((1, h, w))
-    ub = UpdateBlock(f, cfg.mask_channels).init(
-        k2, net, jnp.zeros((1, h, w, f // 2)), z, z, jnp.zeros((1, h, w, cfg.corr_channels)), mode="init")
+    stage = InitialStage(cfg)
+    enc = stage.init(k1, img, img, True)["params"]
+    e = jax.eval_shape(lambda p: stage.apply({"params": p}, img, img), enc)
+    corr = jax.eval_shape(lambda v, d: v.lookup(d), e["volume"], e["disp0"])
+    unit = build_recurrent_unit(cfg)
+    ub = unit.init(k2, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))
     params = dict(enc)
-    params["update_block"] = ub["params"]
+    params[UNIT] = ub["params"]
     return params
 
 
-def forward(params, cfg: PromptStereoConfig, left, right, iters: int = 32, train: bool = False,
-            stop_disp_grad: bool = True, intermediates: bool = False):
+def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool = False,
+            stop_disp_grad: bool = True, intermediates: bool = False, tol: Optional[float] = None):
     """The whole model. left/right `[B,H,W,3]` RGB 0..255, H and W multiples of 32.
 
-    Test mode returns {"disp": `[B,H,W]` full-res px, "disp_iters": `[iters,B,h,w]`}.
-    Training mode adds "init_disp_up" `[B,H,W]` and "disp_up_iters" `[iters,B,H,W]`.
-    `stop_disp_grad` reproduces the original's detach of the disparity at the top of
-    every iteration; False backpropagates through all iterations.
+    Test mode returns {"disp": `[B,H,W]` full-res px, "disp_iters": `[iters,B,h,w]`,
+    "delta_iters", "mask_last"}; with `tol` (inference only) the loop stops per image
+    once its mean |delta| (full-res px) is below tol and returns "iters_used" `[B]`
+    instead of the per-iteration arrays. Training mode adds "init_disp_up" `[B,H,W]`
+    and "disp_up_iters" `[iters,B,H,W]`. `stop_disp_grad` reproduces the original's
+    detach of the disparity at the top of every iteration; False backpropagates
+    through all iterations. `intermediates` adds "stages": every named stage of the
+    initial stage and iteration 0's internals under the reference's names.
     """
-    enc_p, ub_p = split_params(params)
-    e = Encoder(cfg).apply({"params": enc_p}, left, right, train)
-    gev_pyr, apc_pyr = build_pyramids(e["gev"], e["apc"], cfg.corr_levels)
-    ub = UpdateBlock(cfg.features, cfg.mask_channels)
-    norm_depth = e["norm_depth"]
-    ctx_mono = ub.apply({"params": ub_p}, None, e["mono_ctx"].astype(jnp.dtype(cfg.dtype)), mode="context")
-    dt = jnp.dtype(cfg.dtype)
-
-    def body(carry, _):
-        net, disp = carry
-        if stop_disp_grad:
-            disp = jax.lax.stop_gradient(disp)
-        corr = lookup(gev_pyr, apc_pyr, disp, cfg.corr_radius, cfg.lookup)
-        net, delta = ub.apply({"params": ub_p}, net, ctx_mono, norm_depth, disp, corr, mode="step_ctx")
-        disp = disp + delta
-        ys = {"disp": disp, "delta": delta}
-        if train:
-            mask = ub.apply({"params": ub_p}, net, mode="mask")
-            ys["disp_up"] = convex_upsample(disp, mask)
-        return (net, disp), ys
-
-    if cfg.remat:
-        body = jax.checkpoint(body)
-    net0 = [n.astype(dt) for n in e["net_init"]]
-    (net, disp), ys = jax.lax.scan(body, (net0, e["disp_fused"]), None, length=iters,
-                                    unroll=bool(cfg.unroll))
-    out = {"disp_iters": ys["disp"], "delta_iters": ys["delta"]}
+    enc_p, unit_p = split_params(params)
+    e = InitialStage(cfg).apply({"params": enc_p}, left, right, train)
+    unit = build_recurrent_unit(cfg)
+    r = refine(unit, unit_p, e["unit_inputs"], e["volume"], e["disp0"], iters, train=train,
+               stop_disp_grad=stop_disp_grad, remat=cfg.remat, unroll=cfg.unroll, tol=tol)
+    out = {k: r[k] for k in ("disp_iters", "delta_iters", "iters_used") if k in r}
     if train:
-        out.update(init_disp_up=e["init_disp_up"], disp_up_iters=ys["disp_up"], disp=ys["disp_up"][-1])
+        out.update(init_disp_up=e["init_disp_up"], disp_up_iters=r["disp_up_iters"], disp=r["disp_up_iters"][-1])
     else:
-        mask = ub.apply({"params": ub_p}, net, mode="mask")
-        out.update(disp=convex_upsample(disp, mask), mask_last=mask)
+        out.update(disp=convex_upsample(r["disp_last"], r["mask_last"]), mask_last=r["mask_last"])
     if intermediates:
-        out["stages"] = e
+        out["stages"] = dict(e, **_iteration0(cfg, unit, unit_p, e, enc_p, left.shape))
     return out
+
+
+def _iteration0(cfg, unit, unit_p, e, enc_p, shape):
+    """Iteration 0's internals and the interpolated positional embedding."""
+    it = first_step_internals(unit, unit_p, e["unit_inputs"], e["volume"], e["disp0"])
+    s = {"corr_iter0": it["corr"], "motion_iter0": it["motion"]}
+    if it.get("structure") is not None:
+        s.update(structure_iter0=it["structure"], norm_disp_iter0=it["norm_disp"])
+    s.update({f"net_iter0_{i}": n for i, n in enumerate(it["state"])})
+    p = cfg.vit.patch_size
+    gh, gw = (shape[1] * 7 // 8) // p, (shape[2] * 7 // 8) // p
+    s["pos_embed_interp"] = interpolate_pos_embed(enc_p["fnet"]["pretrained"]["pos_embed"], cfg.vit.grid, gh, gw)
+    return s

@@ -13,6 +13,12 @@ import numpy as np
 from jax import lax
 
 HIGHEST = lax.Precision.HIGHEST
+
+
+def at_least_f32(x):
+    """Upcast to float32 for the float32 islands (norms, softmax, median, lookup);
+    float64 stays float64 so that the whole model can run in float64 (gradient checks)."""
+    return x.astype(jnp.promote_types(x.dtype, jnp.float32))
 _DN2 = ("NHWC", "HWIO", "NHWC")
 
 
@@ -121,7 +127,7 @@ def instance_norm(x, eps=1e-5):
     Like torch's CPU kernel: accurate statistics, then y = x * a + b with
     a = 1/sqrt(var + eps), b = -mean * a.
     """
-    xf = x.astype(jnp.float32)
+    xf = at_least_f32(x)
     mean = _spatial_mean(xf)
     var = _spatial_mean(jnp.square(xf - mean))
     a = lax.rsqrt(var + eps)
@@ -277,7 +283,7 @@ def normalize_disparity(x):
     division uses 1 instead, giving normalised zeros, and every other case is
     unchanged.
     """
-    xf = x.astype(jnp.float32)
+    xf = at_least_f32(x)
     flat = xf.reshape(xf.shape[0], -1)
     shift = jnp.nanquantile(flat, 0.5, axis=1)
     shift = jnp.nan_to_num(shift, nan=0.0)

@@ -13,9 +13,9 @@ def convex_upsample(disp, mask, factor: int = 4):
     3x3 unfold of factor*disp."""
     b, h, w = disp.shape
     f = factor
-    m = mask.astype(jnp.float32).reshape(b, h, w, 9, f, f)
+    m = ops.at_least_f32(mask).reshape(b, h, w, 9, f, f)
     m = jax.nn.softmax(m, axis=3)
-    nb = ops.unfold3x3(f * disp.astype(jnp.float32))  # [B,h,w,9]
+    nb = ops.unfold3x3(f * ops.at_least_f32(disp))  # [B,h,w,9]
     up = jnp.einsum("bhwkyx,bhwk->bhywx", m, nb, precision=ops.HIGHEST)
     return up.reshape(b, h * f, w * f)
 
@@ -23,6 +23,6 @@ def convex_upsample(disp, mask, factor: int = 4):
 def context_upsample(disp, weights, factor: int = 4):
     """disp `[B,h,w]` (already multiplied by the factor), weights `[B,hf,wf,9]`
     -> `[B,hf,wf]`: zero-padded 3x3 unfold, NEAREST upsampling, weighted sum."""
-    nb = ops.unfold3x3(disp.astype(jnp.float32))
+    nb = ops.unfold3x3(ops.at_least_f32(disp))
     nb = jnp.repeat(jnp.repeat(nb, factor, axis=1), factor, axis=2)
     return jnp.sum(nb * weights, axis=-1)

@@ -19,7 +19,7 @@ def interpolate_pos_embed(pos_embed, grid: int, gh: int, gw: int):
     """
     if gh == grid and gw == grid:
         return pos_embed
-    cls, patch = pos_embed[:, :1], pos_embed[:, 1:].astype(jnp.float32)
+    cls, patch = pos_embed[:, :1], ops.at_least_f32(pos_embed[:, 1:])
     c = patch.shape[-1]
     patch = patch.reshape(grid, grid, c)
     mh = jnp.asarray(ops.bicubic_matrix(gh, grid, (gh + 0.1) / grid))
@@ -41,7 +41,7 @@ class Attention(nn.Module):
         q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]  # [B,N,heads,hd]
         q = q * (hd ** -0.5)  # DINOv2 scales q before q @ k^T
         logits = jnp.einsum("bqhd,bkhd->bhqk", q, k)
-        attn = jax.nn.softmax(logits.astype(jnp.float32), axis=-1).astype(x.dtype)
+        attn = jax.nn.softmax(ops.at_least_f32(logits), axis=-1).astype(x.dtype)
         out = jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, n, c)
         return Linear(c, name="proj")(out)
 

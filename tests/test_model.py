@@ -9,6 +9,9 @@ STAGE_TOL = 1e-4  # max-abs error / max-abs of the reference, every stored inter
 DISP_TOL = 1e-3  # px, each iteration's disparity and the final upsampled one
 
 
+INPUTS = {"left", "right", "synthetic_disp", "meta"}  # the case's inputs, not model outputs
+
+
 def _stages(out, b):
     e = out["stages"]
     s = {f"vit_layer{i}": e["vit_layers"][i].reshape(2 * b, -1, e["vit_layers"][i].shape[-1]) for i in range(4)}
@@ -20,19 +23,25 @@ def _stages(out, b):
         s[f"feat_left_{n}"] = nhwc_inv(e["feats"][i][:b])
         s[f"feat_right_{n}"] = nhwc_inv(e["feats"][i][b:])
     s.update({f"stem_{i}": nhwc_inv(e["stems"][i]) for i in range(5)})
-    for k in ("match_left", "match_right"):
+    for k in ("match_left", "match_right", "gwc_volume", "gev", "vit_input", "stem_input",
+              "corr_iter0", "structure_iter0", "motion_iter0"):
         s[k] = nhwc_inv(e[k])
-    s["gwc_volume"] = nhwc_inv(e["gwc_volume"])
-    s["gev"] = nhwc_inv(e["gev"])
     s["cost_logits"] = e["cost_logits"]
-    for k in ("init_disp", "conf", "norm_depth", "aligned_depth", "disp_fused"):
+    s["pos_embed_interp"] = e["pos_embed_interp"]
+    for k in ("init_disp", "conf", "norm_depth", "aligned_depth", "disp_fused", "norm_disp_iter0"):
+        s[k] = e[k][:, None]
+    for k in ("init_scale", "init_shift"):
         s[k] = e[k][:, None]
     for i in range(4):
-        s[f"ctx_stereo_{i}"] = nhwc_inv(e["ctx_stereo"][i])
-        s[f"warped_ctx_right_{i}"] = nhwc_inv(e["warped_ctx_right"][i])
-        s[f"net_init_{i}"] = nhwc_inv(e["net_init"][i])
+        for k in ("ctx_stereo", "warped_ctx_right", "net_init"):
+            s[f"{k}_{i}"] = nhwc_inv(e[k][i])
+        s[f"net_iter0_{i}"] = nhwc_inv(e[f"net_iter0_{i}"])
     s["mask_last"] = nhwc_inv(out["mask_last"])
     return s
+
+
+def _iteration_keys(z):
+    return {k for k in z if k.startswith(("disp_iter", "delta_iter")) or k == "disp_up_final"}
 
 
 def nhwc_inv(x):
@@ -46,10 +55,13 @@ def test_every_stage_matches_golden(case, golden, tiny_forward):
     out = tiny_forward(case)
     worst = {}
     for name, ours in _stages(out, z["left"].shape[0]).items():
-        worst[name] = rel_err(ours, z[name])
+        if name in z:  # case b leaves out vit_input / stem_input (README of the fixture)
+            worst[name] = rel_err(ours, z[name])
     bad = {k: v for k, v in worst.items() if v > STAGE_TOL}
     assert not bad, f"stages over {STAGE_TOL} relative: {bad}"
-    assert len(worst) >= 50
+    # Every golden array is compared: here, by the iteration test, or is an input.
+    unchecked = set(z) - set(worst) - _iteration_keys(z) - INPUTS
+    assert not unchecked, f"golden arrays nobody compares: {sorted(unchecked)}"
 
 
 @pytest.mark.parametrize("case", CASES)

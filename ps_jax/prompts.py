@@ -1,0 +1,53 @@
+"""The prompt encoders: the structure cue (mono feature + |norm mono - norm stereo|)
+and the motion cue (sampled costs + disparity), both `[B,h,w,F]`."""
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from . import ops
+from .layers import Conv
+
+
+class PromptEncoder(nn.Module):
+    """Context branch relu(conv3x3(relu(conv1x1(c)))) and a 1-channel branch
+    relu(conv3x3(relu(conv7x7(d)))), fused by relu(conv3x3(cat)) -> `[B,h,w,out]`.
+
+    `context` is separate so that a loop-invariant context (the mono feature) is
+    encoded once per pair instead of once per iteration.
+    """
+
+    hidden: int
+    out: int
+
+    def setup(self):
+        self.convc1 = Conv(self.hidden, 1)
+        self.convc2 = Conv(self.hidden, 3, padding=1)
+        self.convd1 = Conv(self.hidden, 7, padding=3)
+        self.convd2 = Conv(self.hidden, 3, padding=1)
+        self.conv = Conv(self.out, 3, padding=1)
+
+    def context(self, c_in):
+        """c_in `[B,h,w,Cc]` -> `[B,h,w,hidden]`."""
+        return jax.nn.relu(self.convc2(jax.nn.relu(self.convc1(c_in))))
+
+    def __call__(self, c, d):
+        """c: the output of `context`; d `[B,h,w]` -> `[B,h,w,out]`."""
+        e = jax.nn.relu(self.convd2(jax.nn.relu(self.convd1(d[..., None].astype(c.dtype)))))
+        return jax.nn.relu(self.conv(jnp.concatenate([c, e], -1)))
+
+
+def structure_cue(encoder: PromptEncoder, context, norm_depth, disp):
+    """The structure prompt: cat(encoder(context, diff), diff) with diff =
+    |norm_depth - normalize(disp)|. -> (`[B,h,w,F]`, norm_disp `[B,h,w]`)."""
+    norm_disp, _, _ = ops.normalize_disparity(disp)
+    diff = jnp.abs(norm_depth - norm_disp)
+    enc = encoder(context, diff)
+    return jnp.concatenate([enc, diff[..., None].astype(enc.dtype)], -1), norm_disp
+
+
+def motion_cue(encoder: PromptEncoder, corr, disp, dtype):
+    """The motion prompt: cat(encoder(corr, disp), disp) -> `[B,h,w,F]`."""
+    enc = encoder(encoder.context(corr.astype(dtype)), disp)
+    return jnp.concatenate([enc, disp[..., None].astype(enc.dtype)], -1)
