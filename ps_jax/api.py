@@ -26,15 +26,16 @@ def pad_amounts(h: int, w: int, multiple: int = 32):
     return (ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "iters"))
-def _predict(params, left, right, cfg: PromptStereoConfig, iters: int):
+@functools.partial(jax.jit, static_argnames=("cfg", "iters", "tol"))
+def _predict(params, left, right, cfg: PromptStereoConfig, iters: int, tol=None):
     h, w = left.shape[1:3]
     (t, b), (l, r) = pad_amounts(h, w)
     pad = ((0, 0), (t, b), (l, r), (0, 0))
     left = jnp.pad(left.astype(jnp.float32), pad, mode="edge")
     right = jnp.pad(right.astype(jnp.float32), pad, mode="edge")
-    disp = forward(params, cfg, left, right, iters)["disp"]
-    return disp[:, t:t + h, l:l + w].astype(jnp.float32)
+    out = forward(params, cfg, left, right, iters, tol=tol)
+    used = out.get("iters_used", jnp.full((left.shape[0],), iters, jnp.int32))
+    return out["disp"][:, t:t + h, l:l + w].astype(jnp.float32), used
 
 
 class Model:
@@ -65,9 +66,13 @@ class Model:
         if h < MIN_SIZE or w < MIN_SIZE:
             raise ValueError(f"images must be at least {MIN_SIZE}x{MIN_SIZE} pixels, got {h}x{w}")
 
-    def predict(self, left, right, iters: int = 32) -> np.ndarray:
+    def predict(self, left, right, iters: int = 32, tol: Optional[float] = None):
         """left/right `[H,W,3]` or `[B,H,W,3]` RGB 0..255 (uint8 or float), any size ->
-        float32 disparity `[H,W]` or `[B,H,W]` in pixels (left view)."""
+        float32 disparity `[H,W]` or `[B,H,W]` in pixels (left view).
+
+        tol: adaptive iterations: each image stops once its mean |update| falls below
+        `tol` full-resolution pixels (at most `iters`); then the result is
+        (disparity, iterations used per image `[B]` int32, or an int for one image)."""
         left, right = np.asarray(left), np.asarray(right)
         self._check(left, right)
         if int(iters) < 1:
@@ -75,8 +80,14 @@ class Model:
         single = left.ndim == 3
         if single:
             left, right = left[None], right[None]
-        disp = np.asarray(_predict(self.params, left, right, cfg=self.config, iters=int(iters)))
-        return disp[0] if single else disp
+        if tol is not None and not float(tol) >= 0:
+            raise ValueError(f"tol must be a number >= 0 (full-res px), got {tol}")
+        disp, used = _predict(self.params, left, right, cfg=self.config, iters=int(iters),
+                              tol=None if tol is None else float(tol))
+        disp, used = np.asarray(disp), np.asarray(used)
+        if single:
+            disp, used = disp[0], int(used[0])
+        return disp if tol is None else (disp, used)
 
     __call__ = predict
 
@@ -110,12 +121,18 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
             return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny")
     path = Path(path)
     if path.is_dir():
-        params, cfg = convert.load_orbax(path)
+        params, cfg = convert.load_orbax(path, preset)
         if preset is not None:
             cfg = get_config(preset).replace(max_disp=cfg.max_disp)
     else:
         state = convert.read_state_dict(path)
-        cfg = convert.infer_config(state, preset, max_disp)
+        stored = None if convert.is_dav2(state) else convert.stored_config(path)
+        if stored is not None:  # a ps-jax export: its own config, checked against the request
+            if preset is not None:
+                convert.check_variant(stored.variant(), get_config(preset), path)
+            cfg = stored
+        else:
+            cfg = convert.infer_config(state, preset, max_disp)
         if convert.is_dav2(state):
             params, trained = convert.init_from_dav2(state, cfg, seed), False
         else:

@@ -63,7 +63,7 @@ class PromptStereoConfig:
     pru_init: str = "dav2"  # dav2 (PRU level i from DAv2 refinenet{i+1}) | random
     prompt_block: str = "separate"  # separate | merged | zero_init residual prompt blocks
     # Runtime options (not part of the weights).
-    dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16
+    dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16 | float64
     lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
     remat: bool = False  # jax.checkpoint the iteration body (training memory)
     # Unroll the iteration scan: XLA:CPU runs the weight-gradient convolutions inside a
@@ -80,8 +80,9 @@ class PromptStereoConfig:
             problems.append(f"max_disp={self.max_disp} must be a positive multiple of 32")
         if self.n_downsample != 2:
             problems.append("n_downsample must be 2 (features live at 1/4 resolution)")
-        if self.dtype not in ("float32", "bfloat16"):
-            problems.append(f"dtype={self.dtype!r} must be 'float32' or 'bfloat16'")
+        if self.dtype not in ("float32", "bfloat16", "float64"):
+            problems.append(f"dtype={self.dtype!r} must be 'float32', 'bfloat16' or 'float64' "
+                            "(float64 needs jax_enable_x64; for gradient checks)")
         if self.lookup not in ("gather", "tent"):
             problems.append(f"lookup={self.lookup!r} must be 'gather' or 'tent'")
         for field, allowed in (("recurrent_unit", RECURRENT_UNITS), ("fusion", ("aif", "none")),

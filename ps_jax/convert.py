@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from . import checkpoint as ck
-from .config import PRESETS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
+from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
 from .model import init_params
 
 _HEADS = {v.embed_dim: v.num_heads for v in VIT_PRESETS.values()}
@@ -54,6 +54,51 @@ def read_state_dict(path) -> Dict[str, np.ndarray]:
 def is_dav2(state: Mapping) -> bool:
     """A bare Depth Anything V2 state dict (pretrained.* / depth_head.*)."""
     return any(k.startswith("depth_head.") for k in state) and not any(k.startswith("fnet.") for k in state)
+
+
+def infer_variant(state: Mapping[str, np.ndarray]) -> Dict[str, object]:
+    """The architecture fields that the tensor names tell (a PromptStereo state dict).
+    pru_init and zero_init prompt blocks leave no trace in the names: they come from
+    the stored config or the preset."""
+    has = lambda prefix: any(k.startswith(prefix) for k in state)
+    gru = has("update_block.gru.")
+    v = dict(recurrent_unit="convgru" if gru else "pru",
+             structure_prompt=has("update_block.structure_encoder."),
+             fusion="aif" if has("conf.") else "none")
+    if not gru:
+        merged = "update_block.stereo_pru.0.resConfUnitPrompt.0.conv.weight"
+        if merged in state:
+            f = state[merged].shape[0]
+            v.update(prompt_block="merged",
+                     motion_prompt=state[merged].shape[1] // f - int(v["structure_prompt"]) == 1)
+        else:
+            v["motion_prompt"] = has("update_block.stereo_pru.0.resConfUnitMotion.")
+    return v
+
+
+def check_variant(stored: Mapping, wanted: PromptStereoConfig, source) -> None:
+    """Refuse to load a checkpoint of one architecture variant into another, naming
+    each differing field (`stored`: the checkpoint's fields)."""
+    diff = [f"{k}: checkpoint {stored[k]!r}, requested {getattr(wanted, k)!r}"
+            for k in VARIANT_FIELDS if k in stored and _norm(stored[k]) != _norm(getattr(wanted, k))]
+    if diff:
+        raise ck.CheckpointError(f"{source} is another model variant than the one requested ("
+                                 + "; ".join(diff) + ")")
+
+
+def _norm(v):
+    return tuple(v) if isinstance(v, list) else v
+
+
+def stored_config(path) -> Optional[PromptStereoConfig]:
+    """The ps-jax config a .safetensors export carries in its metadata, if any."""
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        return None
+    from safetensors import safe_open
+    with safe_open(str(path), "np") as f:
+        meta = f.metadata() or {}
+    return config_from_json(meta["ps_jax_config"]) if "ps_jax_config" in meta else None
 
 
 def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optional[int] = None) -> PromptStereoConfig:
@@ -100,6 +145,11 @@ def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optiona
         base = PRESETS["vitl"].replace(vit=vit)
     vit = base.vit if base.vit.embed_dim == embed and base.vit.depth == depth else dataclasses.replace(
         base.vit, embed_dim=embed, depth=depth)
+    if not dav2:
+        variant = infer_variant(state)
+        if preset is not None:
+            check_variant(variant, base, "the checkpoint")
+        fields.update(variant)
     cfg = base.replace(vit=vit, **fields)
     if max_disp is not None:
         cfg = cfg.replace(max_disp=int(max_disp))
@@ -118,7 +168,8 @@ def params_from_state_dict(state, cfg: PromptStereoConfig):
 def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig, seed: int = 0):
     """A fresh PromptStereo initialised as the original training starts: ViT and mono
     head from DAv2, the stereo head a copy of its depth head, PRU level i from
-    refinenet{i+1}; everything else PyTorch's default init (seeded)."""
+    refinenet{i+1} (unless `cfg.pru_init` is "random" or the unit is a ConvGRU);
+    everything else PyTorch's default init (seeded)."""
     fresh = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
     mapped = {}
     for k, v in dav2_state.items():
@@ -129,7 +180,7 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
             mapped["fnet.mono_head." + rest] = v
             mapped["fnet.stereo_head." + rest] = v
             m = re.match(r"scratch\.refinenet(\d)\.(out_conv|resConfUnit1|resConfUnit2)\.(.*)", rest)
-            if m:
+            if m and cfg.recurrent_unit == "pru" and cfg.pru_init == "dav2":
                 mapped[f"update_block.stereo_pru.{int(m.group(1)) - 1}.{m.group(2)}.{m.group(3)}"] = v
         else:
             raise ck.CheckpointError(f"unexpected tensor in the Depth Anything V2 checkpoint: {k} {tuple(v.shape)}")
@@ -167,26 +218,33 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
     (directory / "config.json").write_text(config_to_json(cfg))
 
 
-def load_orbax(directory) -> Tuple[dict, PromptStereoConfig]:
+def load_orbax(directory, preset=None) -> Tuple[dict, PromptStereoConfig]:
     import orbax.checkpoint as ocp
     directory = Path(directory).resolve()
     cfg_file = directory / "config.json"
     if not cfg_file.exists() or not (directory / "params").exists():
         raise FileNotFoundError(f"not a converted ps-jax checkpoint (needs config.json and params/): {directory}")
     cfg = config_from_json(cfg_file.read_text())
+    if preset is not None:
+        check_variant(cfg.variant(), get_config(preset), directory)
     ref = reference_shapes(cfg)
     with ocp.StandardCheckpointer() as c:
         params = c.restore(directory / "params", ref)
     return params, cfg
 
 
-def save_torch(path, params, metadata: Optional[Dict[str, str]] = None):
-    """Export Flax params in the original layout: .safetensors (as released) or .pth."""
+def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
+               cfg: Optional[PromptStereoConfig] = None):
+    """Export Flax params in the original layout: .safetensors (as released) or .pth.
+    With `cfg`, a .safetensors also carries the ps-jax config in its metadata."""
     path = Path(path)
     state = ck.params_to_state_dict(params)
     if path.suffix == ".safetensors":
         from safetensors.numpy import save_file
-        save_file(state, str(path), metadata=metadata or {"format": "pt"})
+        meta = dict(metadata or {"format": "pt"})
+        if cfg is not None:
+            meta["ps_jax_config"] = json.dumps(dataclasses.asdict(cfg))
+        save_file(state, str(path), metadata=meta)
     else:
         import torch
         torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in state.items()}, str(path))

@@ -164,6 +164,7 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool 
     r = refine(unit, unit_p, e["unit_inputs"], e["volume"], e["disp0"], iters, train=train,
                stop_disp_grad=stop_disp_grad, remat=cfg.remat, unroll=cfg.unroll, tol=tol)
     out = {k: r[k] for k in ("disp_iters", "delta_iters", "iters_used") if k in r}
+    out["disp_last"] = r["disp_last"]  # `[B,h,w]` 1/4-res px, where each image stopped
     if train:
         out.update(init_disp_up=e["init_disp_up"], disp_up_iters=r["disp_up_iters"], disp=r["disp_up_iters"][-1])
     else:

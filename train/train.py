@@ -280,7 +280,7 @@ def run(tc):
         return metrics
     if tc.export and main_host:
         Path(tc.export).parent.mkdir(parents=True, exist_ok=True)
-        save_torch(tc.export, _host(merge(state.params, const)))
+        save_torch(tc.export, _host(merge(state.params, const)), cfg=mcfg)
         print(f"exported {tc.export}", flush=True)
     return metrics
 

@@ -1,0 +1,172 @@
+"""The recurrent-unit interface: every ablation variant initialises, runs and trains;
+adaptive iterations (while_loop) agree with the scan and stop early."""
+from __future__ import annotations
+
+import functools
+
+import jax
+import numpy as np
+import pytest
+from flax import traverse_util
+
+from ps_jax.config import PRESETS, ViTConfig
+from ps_jax.model import forward, init_params
+
+VARIANTS = ["tiny", "tiny-convgru", "tiny-pru-noprompt", "tiny-pru-motion", "tiny-pru-prompts",
+            "tiny-pru-random-init", "tiny-prompt-merged", "tiny-prompt-zero-init"]
+INIT_ONLY = {"pru_init": "dav2", "prompt_block": "separate"}  # fields that change init, not forward
+H, W = 64, 96
+
+
+def _micro(name):
+    """The variant at tiny width with a 4-block ViT: the refinement is what differs."""
+    return PRESETS[name].replace(vit=ViTConfig(32, 4, 2, layers=(0, 1, 2, 3)))
+
+
+def _structural(cfg):
+    """The config whose forward equals cfg's (zero_init / random PRU init only change init)."""
+    return cfg.replace(**INIT_ONLY) if cfg.prompt_block in ("separate", "zero_init") else cfg.replace(pru_init="dav2")
+
+
+def _pair(b=1, shift=6, seed=0):
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (b, H, W + shift, 3)).astype(np.float32)
+    base = (base + np.roll(base, 1, 2) + np.roll(base, 1, 1)) / 3  # some spatial correlation
+    return base[:, :, shift:], base[:, :, :W], np.full((b, H, W), float(shift), np.float32)
+
+
+def _flat(p):
+    return {"/".join(k): v for k, v in traverse_util.flatten_dict(p).items()}
+
+
+@functools.lru_cache(maxsize=None)
+def _params(name, seed=0):
+    cfg = _micro(name)
+    return jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(seed))
+
+
+@functools.lru_cache(maxsize=None)
+def _fwd(cfg, iters, adaptive=False):
+    """One compiled forward per (structural config, iters, mode); tol is traced."""
+    if adaptive:
+        return jax.jit(lambda p, a, b, tol: forward(p, cfg, a, b, iters, tol=tol))
+    return jax.jit(lambda p, a, b: forward(p, cfg, a, b, iters))
+
+
+@pytest.fixture(scope="module")
+def shapes():
+    return {n: _flat(jax.eval_shape(lambda n=n: init_params(PRESETS[n], jax.random.PRNGKey(0))))
+            for n in VARIANTS}
+
+
+def test_variant_param_trees(shapes):
+    base = set(shapes["tiny"])
+    ub = lambda n: {k for k in shapes[n] if k.startswith("update_block/")}
+    gru = shapes["tiny-convgru"]
+    assert not any(k.startswith("update_block/stereo_pru") for k in gru)
+    assert {f"update_block/gru_{i}/conv{g}/kernel" for i in range(3) for g in "zrq"} <= set(gru)
+    assert not any(k.startswith(("conf_", "cnet_3", "hnet_3")) for k in gru)  # no fusion, 3 levels
+    assert gru["update_block/gru_0/convz/kernel"].shape == (3, 3, 32 + 32 + 32, 32)  # [h, motion, up(h1)]
+    assert gru["update_block/gru_2/convz/kernel"].shape == (3, 3, 32 + 32, 32)  # [h, pool(h1)]
+    assert gru["update_block/context_zqr_0/kernel"].shape == (3, 3, 32, 96)
+    noprompt = ub("tiny-pru-noprompt")
+    assert not any("resConfUnitStructure" in k or "resConfUnitMotion" in k or "structure_encoder" in k
+                   for k in noprompt)
+    assert shapes["tiny-pru-noprompt"]["update_block/update_0_0/conv/kernel"].shape == (3, 3, 64, 32)
+    assert shapes["tiny"]["update_block/update_0_0/conv/kernel"].shape == (3, 3, 96, 32)
+    motion = ub("tiny-pru-motion")
+    assert any("resConfUnitMotion" in k for k in motion) and not any("Structure" in k for k in motion)
+    merged = shapes["tiny-prompt-merged"]
+    assert merged["update_block/stereo_pru_0/resConfUnitPrompt_0/conv/kernel"].shape == (3, 3, 64, 32)
+    # Initialisation-only variants keep the released key layout.
+    for n in ("tiny-pru-random-init", "tiny-prompt-zero-init"):
+        assert set(shapes[n]) == base
+    assert not any(k.startswith("conf_") for k in shapes["tiny-pru-prompts"])
+
+
+def test_zero_init_prompt_block_starts_closed():
+    pru0 = _params("tiny-prompt-zero-init")["update_block"]["stereo_pru_0"]
+    for cue in ("Structure", "Motion"):
+        for leaf in jax.tree_util.tree_leaves(pru0[f"resConfUnit{cue}_1"]):
+            assert np.all(np.asarray(leaf) == 0)
+        assert np.abs(np.asarray(pru0[f"resConfUnit{cue}_0"]["conv"]["kernel"])).max() > 0
+
+
+def test_every_variant_runs_and_differs():
+    left, right, _ = _pair(b=2)
+    out = {}
+    for n in VARIANTS:
+        cfg = _structural(_micro(n))
+        out[n] = np.asarray(_fwd(cfg, 3)(_params(n), left, right)["disp"])
+        assert out[n].shape == (2, H, W) and np.isfinite(out[n]).all(), n
+    for n in VARIANTS[1:]:  # every variant computes another function of the pair
+        assert np.abs(out[n] - out["tiny"]).max() > 1e-4, n
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny-convgru"])
+def test_while_loop_equals_scan_bitwise(name):
+    """tol=None is the scan; the while_loop that never stops (tol=0) gives the same bits."""
+    cfg, p = _micro(name), _params(name)
+    left, right, _ = _pair(b=2)
+    scan = _fwd(cfg, 5)(p, left, right)
+    loop = _fwd(cfg, 5, True)(p, left, right, 0.0)
+    assert np.asarray(loop["iters_used"]).tolist() == [5, 5]
+    assert np.array_equal(np.asarray(scan["disp"]), np.asarray(loop["disp"]))
+    assert np.array_equal(np.asarray(scan["disp_iters"][-1]), np.asarray(loop["disp_last"]))
+
+
+def test_tol_stops_each_image_early():
+    """With a tolerance between the two images' update sizes, one stops first and
+    keeps exactly the disparity the scan had after that many iterations."""
+    cfg, p = _micro("tiny"), _params("tiny")
+    left, right, _ = _pair(b=2)
+    left[1] = left[1, :, ::-1]  # a second, different pair
+    right[1] = right[1, :, ::-1]
+    scan = _fwd(cfg, 8)(p, left, right)
+    step = np.abs(4 * np.asarray(scan["delta_iters"])).mean(axis=(2, 3))  # [iters, B]
+    first = lambda i, tol: next((k + 1 for k in range(8) if step[k, i] < tol), 8)
+    cands = sorted(set(step[:, 0]) | set(step[:, 1]))
+    tol = next(t for t in cands if first(0, t) != first(1, t))  # a tolerance that splits them
+    tol = float(np.nextafter(tol, np.inf))
+    out = _fwd(cfg, 8, True)(p, left, right, tol)
+    used = np.asarray(out["iters_used"]).tolist()
+    assert used == [first(0, tol), first(1, tol)] and used[0] != used[1]
+    for i, k in enumerate(used):
+        np.testing.assert_array_equal(np.asarray(out["disp_last"])[i], np.asarray(scan["disp_iters"])[k - 1, i])
+    once = _fwd(cfg, 8, True)(p, left, right, 1e9)
+    assert np.asarray(once["iters_used"]).tolist() == [1, 1]
+
+
+def test_predict_tol_returns_iterations():
+    import ps_jax
+    m = ps_jax.Model(_params("tiny"), _micro("tiny"))
+    left, right, _ = _pair(b=1)
+    disp, used = m.predict(left[0], right[0], iters=6, tol=1e9)
+    assert disp.shape == (H, W) and used == 1
+    assert np.array_equal(disp, m.predict(left[0], right[0], iters=1))
+    with pytest.raises(ValueError, match="tol"):
+        m.predict(left[0], right[0], iters=2, tol=-1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def _train_step(cfg):
+    from train.step import StepConfig, make_step
+    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, max_disp=64, unroll=True, freeze=())
+    return sc, jax.jit(make_step(cfg, sc))
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_variant_trains(name):
+    """Six optimizer steps on one fixed batch: the loss is finite and goes down."""
+    from train.step import init_state
+    cfg = _micro(name)
+    sc, step = _train_step(_structural(cfg))
+    left, right, disp = _pair(b=2)
+    batch = {"left": left, "right": right, "disp": disp, "valid": np.ones_like(disp)}
+    state, const = init_state(_params(name, 1), cfg, sc)
+    losses = []
+    for _ in range(6):
+        state, m = step(state, const, batch)
+        losses.append(float(m["loss"]))
+    assert np.all(np.isfinite(losses)), losses
+    assert losses[-1] < 0.8 * losses[0], losses

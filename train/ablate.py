@@ -1,0 +1,124 @@
+"""The paper's ablation rows, trained the same way and scored the same way.
+
+``python -m train.ablate [--steps 300] [--rows convgru full ...]``
+
+Each row is a config variant of one model (`ps_jax.config.ABLATIONS`) at the tiny
+width, trained from scratch with the tiny-synthetic recipe for the same number of
+steps on the built-in synthetic scenes, then scored on held-out synthetic pairs and
+on the Middlebury Motorcycle pair (scikit-image's copy, every ground-truth pixel).
+One JSON line per row goes to `--out`; a markdown table is printed at the end. A
+row already in `--out` with the same budget is reused, so an interrupted run
+continues where it stopped.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROWS = ("convgru", "pru-noprompt", "pru-motion", "pru-prompts", "full", "pru-random-init",
+        "prompt-merged", "prompt-zero-init")
+
+
+def _budget(a) -> dict:
+    return dict(steps=a.steps, crop=list(a.crop), batch=a.batch, train_iters=a.train_iters,
+                eval_iters=a.eval_iters, val_pairs=a.val_pairs, seed=a.seed)
+
+
+def train_row(row: str, a) -> Path:
+    from train.configs.tiny_synthetic import CONFIG
+    from train.train import run
+
+    runs = Path(a.runs) / row
+    tc = dataclasses.replace(
+        CONFIG, name=f"ablate-{row}", preset="tiny" if row == "full" else f"tiny-{row}",
+        total_steps=a.steps, crop=tuple(a.crop), batch=a.batch, train_iters=a.train_iters, seed=a.seed,
+        val_every=a.steps, val_synthetic=0, ckpt_every=a.steps, keep=1, tensorboard=False,
+        ckpt_dir=str(runs / "checkpoints"), log_dir=str(runs), export=str(runs / "final.safetensors"))
+    if not Path(tc.export).is_file():
+        run(tc)
+    return Path(tc.export)
+
+
+def score_row(row: str, weights: Path, a) -> dict:
+    import jax
+    import ps_jax
+    from ps_jax.cli import load_motorcycle
+    from ps_jax.metrics import image_metrics
+    from train.data.synthetic import SyntheticStereo
+
+    model = ps_jax.load_model(weights)
+    assert model.config.variant() == ps_jax.get_config("tiny" if row == "full" else f"tiny-{row}").variant()
+    ds = SyntheticStereo(*a.crop, max_disp=52.0, length=a.val_pairs, seed=a.seed + 1000, photos="skimage")
+    epe, bad = [], []
+    for i in range(len(ds)):
+        s = ds[i]
+        r = image_metrics(model.predict(s["left"], s["right"], a.eval_iters), s["disp"], s["valid"] > 0.5, 2.0)
+        epe.append(r.epe), bad.append(r.bad)
+    left, right, gt = load_motorcycle()
+    known = np.isfinite(gt)
+    disp = model.predict(left, right, a.eval_iters)
+    moto = image_metrics(disp, np.where(known, gt, 0.0), known, 2.0)
+    times = {}
+    for it in (4, 12):  # per-iteration cost: the slope between two iteration counts
+        model.predict(left, right, it)
+        t = time.perf_counter()
+        model.predict(left, right, it)
+        times[it] = time.perf_counter() - t
+    n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(model.params))
+    n_unit = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(model.params["update_block"]))
+    return dict(row=row, synthetic_epe=float(np.mean(epe)), synthetic_bad2=float(np.mean(bad)),
+                motorcycle_epe=moto.epe, motorcycle_bad2=moto.bad, s_per_iter=(times[12] - times[4]) / 8,
+                params=n_params, unit_params=n_unit)
+
+
+def table(results) -> str:
+    lines = ["| variant | synthetic EPE (px) | synthetic Bad-2 (%) | Motorcycle EPE (px) | Motorcycle Bad-2 (%) "
+             "| s / iteration (Motorcycle) | parameters (unit) |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        lines.append(f"| {r['row']} | {r['synthetic_epe']:.2f} | {r['synthetic_bad2']:.1f} | {r['motorcycle_epe']:.2f} "
+                     f"| {r['motorcycle_bad2']:.1f} | {r['s_per_iter']:.3f} | {r['params']:,} ({r['unit_params']:,}) |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS, help="variants to train (default: all)")
+    ap.add_argument("--steps", type=int, default=300, help="optimizer steps per variant")
+    ap.add_argument("--crop", type=int, nargs=2, default=(64, 128), metavar=("H", "W"), help="training crop")
+    ap.add_argument("--batch", type=int, default=4, help="pairs per step")
+    ap.add_argument("--train-iters", type=int, default=8, help="refinement iterations while training")
+    ap.add_argument("--eval-iters", type=int, default=16, help="refinement iterations when scoring")
+    ap.add_argument("--val-pairs", type=int, default=16, help="held-out synthetic pairs")
+    ap.add_argument("--seed", type=int, default=0, help="same seed for every variant")
+    ap.add_argument("--runs", default="runs/ablate", help="checkpoints and exported weights per variant")
+    ap.add_argument("--out", default="bench/ablation.jsonl", help="one JSON line per variant")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    done = {}
+    if out.is_file():
+        for line in out.read_text().splitlines():
+            r = json.loads(line)
+            if r.get("budget") == _budget(a):
+                done[r["row"]] = r
+    for row in a.rows:
+        if row in done:
+            continue
+        t = time.time()
+        weights = train_row(row, a)
+        r = dict(score_row(row, weights, a), budget=_budget(a), train_s=round(time.time() - t, 1))
+        done[row] = r
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with out.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        print(json.dumps(r), flush=True)
+    print(table([done[r] for r in a.rows if r in done]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
