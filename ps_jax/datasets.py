@@ -93,14 +93,15 @@ class StereoDataset:
     root: Path
     entries: list[Entry]
     read_gt: GTReader | None = field(default=None, repr=False)
+    max_pixels: int | None = io.MAX_PIXELS  # images declaring more pixels are refused before decoding
 
     def __len__(self) -> int:
         return len(self.entries)
 
     def __getitem__(self, i: int) -> Sample:
         e = self.entries[i]
-        left = io.read_image(e.left)
-        right = io.read_image(e.right)
+        left = io.read_image(e.left, max_pixels=self.max_pixels)
+        right = io.read_image(e.right, max_pixels=self.max_pixels)
         if left.shape != right.shape:
             raise DatasetError(
                 f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} "
@@ -166,6 +167,10 @@ def _middlebury_valid(mask_path: Path, disp: np.ndarray, mask: str) -> np.ndarra
             f"mask is {m.shape[1]}x{m.shape[0]} but the disparity is {disp.shape[1]}x{disp.shape[0]}",
             mask_path,
         )
+    if m.dtype != np.uint8:
+        # the codes 255 / 128 / 0 are 8-bit values; a 16-bit mask would mark nothing non-occluded
+        raise DatasetError(f"expected an 8-bit mask (255 non-occluded, 128 occluded, 0 no GT), got {m.dtype}",
+                           mask_path)
     # 255 = non-occluded, 128 = occluded, 0 = no GT; +inf GT is unknown in both settings
     keep = (m == 255) if mask == "noc" else (m > 0)
     return (keep & np.isfinite(disp)).astype(np.float32)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import struct
 import tempfile
 from pathlib import Path
 from typing import IO, Iterator
@@ -19,6 +20,8 @@ import numpy as np
 
 __all__ = [
     "ImageReadError",
+    "MAX_PIXELS",
+    "image_size",
     "read_image",
     "read_mask",
     "read_pfm",
@@ -126,10 +129,158 @@ def _read_bytes(path: str | os.PathLike) -> bytes:
         raise ImageReadError(f"cannot read file: {e.strerror or e}", p) from None
 
 
-def _decode(path: str | os.PathLike, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+#: Default cap on decoded pixels (width x height): 100 Mpx, a 12500x8000 photo; a small
+#: compressed file can declare a huge size (a 389 KB PNG that decodes to 1.2 GB).
+MAX_PIXELS = 100_000_000
+
+
+def _png_size(d: bytes):
+    if d[12:16] != b"IHDR" or len(d) < 24:
+        return None
+    return struct.unpack(">II", d[16:24])
+
+
+def _jpeg_size(d: bytes):
+    # walk the marker segments up to the first start-of-frame (SOF0..SOF15 but DHT/JPG/DAC)
+    i, n = 2, len(d)
+    while i + 4 <= n:
+        if d[i] != 0xFF:
+            return None
+        m = d[i + 1]
+        if m == 0xFF:
+            i += 1
+            continue
+        if m in (0xD8, 0x01) or 0xD0 <= m <= 0xD7:
+            i += 2
+            continue
+        seg = struct.unpack(">H", d[i + 2:i + 4])[0]
+        if 0xC0 <= m <= 0xCF and m not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > n:
+                return None
+            h, w = struct.unpack(">HH", d[i + 5:i + 9])
+            return w, h
+        i += 2 + seg
+    return None
+
+
+def _bmp_size(d: bytes):
+    if len(d) < 26:
+        return None
+    hsize = struct.unpack("<I", d[14:18])[0]
+    if hsize == 12:
+        w, h = struct.unpack("<HH", d[18:22])
+    else:
+        w, h = struct.unpack("<ii", d[18:26])
+    return abs(w), abs(h)
+
+
+def _pnm_size(d: bytes):
+    tokens, pos = [], 2
+    while len(tokens) < 2 and pos < len(d):
+        while pos < len(d) and d[pos:pos + 1].isspace():
+            pos += 1
+        if d[pos:pos + 1] == b"#":
+            while pos < len(d) and d[pos:pos + 1] not in (b"\n", b"\r"):
+                pos += 1
+            continue
+        start = pos
+        while pos < len(d) and not d[pos:pos + 1].isspace():
+            pos += 1
+        tokens.append(d[start:pos])
+    try:
+        return int(tokens[0]), int(tokens[1])
+    except (ValueError, IndexError):
+        return None
+
+
+def _webp_size(d: bytes):
+    kind = d[12:16]
+    if kind == b"VP8 " and len(d) >= 30:
+        w, h = struct.unpack("<HH", d[26:30])
+        return w & 0x3FFF, h & 0x3FFF
+    if kind == b"VP8L" and len(d) >= 25:
+        b = int.from_bytes(d[21:25], "little")
+        return (b & 0x3FFF) + 1, ((b >> 14) & 0x3FFF) + 1
+    if kind == b"VP8X" and len(d) >= 30:
+        return int.from_bytes(d[24:27], "little") + 1, int.from_bytes(d[27:30], "little") + 1
+    return None
+
+
+def _tiff_size(d: bytes):
+    e = "<" if d[:2] == b"II" else ">"
+    try:
+        off = struct.unpack(e + "I", d[4:8])[0]
+        count = struct.unpack(e + "H", d[off:off + 2])[0]
+        dims = {}
+        for k in range(count):
+            tag, typ = struct.unpack(e + "HH", d[off + 2 + 12 * k:off + 6 + 12 * k])
+            if tag in (256, 257):  # ImageWidth, ImageLength (SHORT or LONG)
+                raw = d[off + 10 + 12 * k:off + 14 + 12 * k]
+                dims[tag] = struct.unpack(e + ("H" if typ == 3 else "I"), raw[:2] if typ == 3 else raw)[0]
+        return dims[256], dims[257]
+    except (struct.error, KeyError):
+        return None
+
+
+def _header_size(d: bytes):
+    """(width, height) from the file header, or None if the format is unknown."""
+    try:
+        if d[:8] == b"\x89PNG\r\n\x1a\n":
+            return _png_size(d)
+        if d[:2] == b"\xff\xd8":
+            return _jpeg_size(d)
+        if d[:2] == b"BM":
+            return _bmp_size(d)
+        if d[:1] == b"P" and d[1:2] in b"123456" and len(d) > 2:
+            return _pnm_size(d)
+        if d[:4] == b"RIFF" and d[8:12] == b"WEBP":
+            return _webp_size(d)
+        if d[:4] in (b"II*\x00", b"MM\x00*"):
+            return _tiff_size(d)
+    except struct.error:
+        return None
+    return None
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """``(width, height)`` read from the header alone (PNG, JPEG, BMP, PNM, WebP, TIFF).
+
+    Raises
+    ------
+    ImageReadError
+        Missing file, or a header that none of those formats can read.
+    """
     data = _read_bytes(path)
     if not data:
         raise ImageReadError("empty file", path)
+    size = _header_size(data)
+    if size is None:
+        raise ImageReadError("cannot read the image size from the file header "
+                             "(PNG, JPEG, BMP, PPM/PGM, WebP and TIFF are read)", path)
+    return size
+
+
+def _check_pixels(data: bytes, path, max_pixels: int | None) -> None:
+    if max_pixels is None:
+        return
+    size = _header_size(data)
+    if size is None:
+        raise ImageReadError("cannot decode image: unknown or damaged header "
+                             "(PNG, JPEG, BMP, PPM/PGM, WebP and TIFF are read)", path)
+    w, h = size
+    if w * h > max_pixels:
+        raise ImageReadError(
+            f"image is {w}x{h} = {w * h / 1e6:.1f} Mpx, over the limit of {max_pixels / 1e6:g} Mpx "
+            f"(it would decode to at least {w * h * 3 / 2 ** 30:.2f} GiB); raise the pixel limit "
+            f"(--max-pixels / max_pixels=) to read it", path)
+
+
+def _decode(path: str | os.PathLike, flags: int = cv2.IMREAD_UNCHANGED, max_pixels: int | None = MAX_PIXELS) -> np.ndarray:
+    data = _read_bytes(path)
+    if not data:
+        raise ImageReadError("empty file", path)
+    # the header's size is checked before anything is decoded
+    _check_pixels(data, path, max_pixels)
     # imdecode on bytes avoids cv2.imread's silent None and its non-ASCII path issues.
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if img is None or img.size == 0:
@@ -137,11 +288,12 @@ def _decode(path: str | os.PathLike, flags: int = cv2.IMREAD_UNCHANGED) -> np.nd
     return img
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def read_image(path: str | os.PathLike, max_pixels: int | None = MAX_PIXELS) -> np.ndarray:
     """Read an image as RGB.
 
     Gray images are tiled to 3 channels, alpha is dropped, 16-bit images are
-    scaled to 0..255 (``round(v / 257)``).
+    scaled to 0..255 (``round(v / 257)``). An image whose header declares more
+    than ``max_pixels`` pixels is refused before decoding (None: no cap).
 
     Returns
     -------
@@ -153,7 +305,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     ImageReadError
         Missing, unreadable or undecodable file (message names the path).
     """
-    img = _decode(path)
+    img = _decode(path, max_pixels=max_pixels)
     if img.dtype == np.uint16:
         img = np.round(img.astype(np.float32) / 257.0).astype(np.uint8)
     elif img.dtype != np.uint8:
@@ -173,7 +325,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(rgb)
 
 
-def read_mask(path: str | os.PathLike) -> np.ndarray:
+def read_mask(path: str | os.PathLike, max_pixels: int | None = MAX_PIXELS) -> np.ndarray:
     """Read an 8/16-bit mask image.
 
     Returns
@@ -181,7 +333,7 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     np.ndarray
         ``[H, W]`` integer array as stored (first channel if the file has colour).
     """
-    m = _decode(path)
+    m = _decode(path, max_pixels=max_pixels)
     if m.ndim == 3:
         m = m[:, :, 0]
     return m
@@ -288,8 +440,12 @@ def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
 # KITTI 16-bit PNG, npy
 
 
-def read_kitti_png(path: str | os.PathLike, scale: float = 256.0) -> tuple[np.ndarray, np.ndarray]:
+def read_kitti_png(path: str | os.PathLike, scale: float = 256.0,
+                   max_pixels: int | None = MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
     """Read a 16-bit disparity PNG (KITTI, DrivingStereo).
+
+    An 8-bit file is refused: its values divided by ``scale`` would be scored as
+    disparities below 1 px without any sign of the mistake.
 
     Returns
     -------
@@ -298,10 +454,13 @@ def read_kitti_png(path: str | os.PathLike, scale: float = 256.0) -> tuple[np.nd
     valid : np.ndarray
         ``float32 [H, W]``, 1 where ``disp > 0`` (0 is the "no GT" code).
     """
-    raw = _decode(path)
+    raw = _decode(path, max_pixels=max_pixels)
     if raw.ndim != 2:
         raise ImageReadError(f"expected a single-channel disparity PNG, got {raw.shape[2]} channels", path)
-    if raw.dtype not in (np.uint16, np.uint8):
+    if raw.dtype == np.uint8:
+        raise ImageReadError(
+            f"an 8-bit PNG is not a disparity map: 16-bit PNG (value / {scale:g}) expected", path)
+    if raw.dtype != np.uint16:
         raise ImageReadError(f"unsupported disparity PNG type {raw.dtype}", path)
     disp = raw.astype(np.float32) / np.float32(scale)
     valid = (disp > 0).astype(np.float32)
@@ -334,7 +493,7 @@ def write_npy(path: str | os.PathLike, array: np.ndarray) -> None:
         np.save(f, np.asarray(array), allow_pickle=False)
 
 
-def read_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+def read_disparity(path: str | os.PathLike, max_pixels: int | None = MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
     """Read a disparity file by extension: ``.pfm``, 16-bit ``.png`` (/256) or ``.npy``.
 
     Returns
@@ -350,13 +509,15 @@ def read_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
             raise ImageReadError("expected a single-channel PFM", path)
         return d, np.isfinite(d).astype(np.float32)
     if suffix == ".png":
-        return read_kitti_png(path)
+        return read_kitti_png(path, max_pixels=max_pixels)
     if suffix == ".npy":
         _read_bytes(path)  # uniform "not found" errors
         try:
             d = np.load(path, allow_pickle=False)
         except (ValueError, OSError) as e:
             raise ImageReadError(f"cannot read npy: {e}", path) from None
+        if not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)):
+            raise ImageReadError(f"a disparity array must hold real numbers, got dtype {d.dtype}", path)
         d = np.squeeze(np.asarray(d, dtype=np.float32))
         if d.ndim != 2:
             raise ImageReadError(f"expected a 2-D disparity array, got shape {d.shape}", path)

@@ -315,3 +315,32 @@ def test_build_mask_override(tmp_path):
     assert noc.sum() == ((m == 255) & np.isfinite(gt)).sum()
     assert all_.sum() == ((m > 0) & np.isfinite(gt)).sum()
     assert all_.sum() > noc.sum()
+
+
+def test_ground_truth_formats_are_checked(tmp_path):
+    # KITTI GT stored as 8-bit (values / 256 would be scored as disparities below 1 px)
+    base = tmp_path / "k" / "2015" / "training"
+    _png(base / "image_2" / "000000_10.png", _rgb(0))
+    _png(base / "image_3" / "000000_10.png", _rgb(1))
+    _gray_png(base / "disp_occ_0" / "000000_10.png", (_sparse_u16(0) // 256).astype(np.uint8))
+    with pytest.raises(io.ImageReadError, match="an 8-bit PNG is not a disparity map") as e:
+        D.kitti(tmp_path / "k")[0]
+    assert e.value.path == str(base / "disp_occ_0" / "000000_10.png")
+    # a 16-bit Middlebury mask: its 255/128/0 codes would mark nothing non-occluded
+    folder = tmp_path / "m" / "MiddEval3" / "trainingH" / "Piano"
+    _, gt, m = _mb_scene(folder, 0)
+    _write_gt(folder, "disp0GT.pfm", gt, m.astype(np.uint16) * 257)
+    with pytest.raises(D.DatasetError, match="expected an 8-bit mask") as e:
+        D.middlebury(tmp_path / "m")[0]
+    assert e.value.path == str(folder / "mask0nocc.png")
+
+
+def test_dataset_pixel_cap(tmp_path):
+    base = tmp_path / "2015" / "testing"
+    _png(base / "image_2" / "000000_10.png", _rgb(0))
+    _png(base / "image_3" / "000000_10.png", _rgb(1))
+    ds = D.kitti(tmp_path, split="testing")
+    assert ds[0].left.shape == (H, W, 3)
+    ds.max_pixels = H * W - 1
+    with pytest.raises(io.ImageReadError, match=f"image is {W}x{H}"):
+        ds[0]

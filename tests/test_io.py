@@ -288,3 +288,53 @@ def test_error_map_colours():
     no_mask = io.error_map(pred, gt, np.zeros_like(valid), 2.0)
     assert (no_mask == np.array(navy, np.uint8)).all()
     assert len({white, black, navy}) == 3
+
+
+# ---------------------------------------------------------------- header sizes and the pixel cap
+
+
+@pytest.mark.parametrize("ext", [".png", ".jpg", ".bmp", ".ppm", ".pgm", ".tif", ".webp"])
+def test_image_size_from_the_header(tmp_path, ext):
+    a = np.random.default_rng(0).integers(0, 256, (13, 21, 3), dtype=np.uint8)
+    p = tmp_path / f"x{ext}"
+    assert cv2.imwrite(str(p), a[..., 0] if ext == ".pgm" else a)
+    assert io.image_size(p) == (21, 13)
+    assert io.read_image(p).shape == (13, 21, 3)
+
+
+def test_pixel_cap_refuses_before_decoding(tmp_path):
+    p = tmp_path / "x.png"
+    cv2.imwrite(str(p), np.zeros((40, 50, 3), np.uint8))
+    with pytest.raises(io.ImageReadError, match=r"image is 50x40 = 0.0 Mpx, over the limit of 0.001 Mpx") as e:
+        io.read_image(p, max_pixels=1000)
+    assert e.value.path == str(p)
+    assert io.read_image(p, max_pixels=2000).shape == (40, 50, 3)
+    assert io.read_image(p, max_pixels=None).shape == (40, 50, 3)
+    # a header that declares 30000 x 30000 over a few bytes of data is refused from the header
+    raw = bytearray(p.read_bytes())
+    raw[16:24] = struct.pack(">II", 30000, 30000)
+    p.write_bytes(bytes(raw))
+    assert io.image_size(p) == (30000, 30000)
+    with pytest.raises(io.ImageReadError, match=r"30000x30000 = 900.0 Mpx, over the limit of 100 Mpx"):
+        io.read_image(p)
+    with pytest.raises(io.ImageReadError, match="over the limit"):
+        io.read_kitti_png(p)
+    with pytest.raises(io.ImageReadError, match="over the limit"):
+        io.read_mask(p)
+
+
+def test_kitti_png_refuses_8bit(tmp_path):
+    p = tmp_path / "000000_10.png"
+    cv2.imwrite(str(p), np.full((4, 5), 40, np.uint8))
+    with pytest.raises(io.ImageReadError, match="an 8-bit PNG is not a disparity map: 16-bit PNG") as e:
+        io.read_kitti_png(p)
+    assert e.value.path == str(p)
+    with pytest.raises(io.ImageReadError, match="8-bit"):
+        io.read_disparity(p)
+
+
+@pytest.mark.parametrize("array", [np.ones((3, 4), bool), np.ones((3, 4), complex), np.array([["a"] * 4] * 3)])
+def test_npy_disparity_must_hold_real_numbers(tmp_path, array):
+    np.save(tmp_path / "d.npy", array)
+    with pytest.raises(io.ImageReadError, match="must hold real numbers"):
+        io.read_disparity(tmp_path / "d.npy")
