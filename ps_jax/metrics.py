@@ -14,7 +14,33 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["ImageResult", "Summary", "eval_mask", "image_metrics", "MetricAccumulator"]
+__all__ = ["ImageResult", "Summary", "eval_mask", "image_metrics", "MetricAccumulator", "PROTOCOL_MAX_DISP",
+           "protocol_max_disp", "saturated_fraction", "SATURATION_WARN"]
+
+#: The original evaluation's mask limit (its ``gwc_max_disp``): GT at or above is left out.
+PROTOCOL_MAX_DISP = 192
+#: Share of pixels within 1 px of the model's range above which a prediction is suspect.
+SATURATION_WARN = 0.01
+
+
+def protocol_max_disp(model_max_disp: float | None) -> float:
+    """The mask limit of the original protocol: 192, or the model's range where it is
+    larger (the original's '576' checkpoints are evaluated at 576). Never the smaller
+    range of a small model: that would silently drop the far pixels from the score."""
+    if model_max_disp is None:
+        return float(PROTOCOL_MAX_DISP)
+    return float(max(PROTOCOL_MAX_DISP, model_max_disp))
+
+
+def saturated_fraction(pred: np.ndarray, max_disp: float, margin: float = 1.0) -> float:
+    """Share of finite pixels of ``pred [H, W]`` at or above ``max_disp - margin``: a model
+    cannot predict beyond its cost-volume range, so larger true disparities pile up there."""
+    p = np.asarray(pred, dtype=np.float64)
+    finite = np.isfinite(p)
+    n = int(finite.sum())
+    if n == 0:
+        return 0.0
+    return float((p[finite] >= max_disp - margin).sum()) / n
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,8 @@ __all__ = [
     "kitti_path",
     "write_kitti",
     "write_middlebury",
+    "middlebury_paths",
+    "eth3d_paths",
     "write_eth3d",
     "SubmissionWriter",
     "SUBMISSION_KINDS",
@@ -61,6 +63,27 @@ def write_kitti(out_dir: str | os.PathLike, name: str, disp: np.ndarray) -> Path
     return path
 
 
+def middlebury_paths(out_dir: str | os.PathLike, scene: str, method: str = "PromptStereo",
+                     split: str = "training", resolution: str = "H") -> tuple[Path, Path]:
+    """``(<split><res>/<scene>/disp0<method>.pfm, .../time<method>.txt)``; raises
+    ValueError for a method, split, resolution or scene name the benchmark rejects."""
+    if not _METHOD_RE.match(method):
+        raise ValueError(f"Middlebury method name must be letters and digits only, got {method!r}")
+    if split not in ("training", "test"):
+        raise ValueError(f"Middlebury split must be 'training' or 'test', got {split!r}")
+    if resolution not in ("F", "H", "Q"):
+        raise ValueError(f"Middlebury resolution must be F, H or Q, got {resolution!r}")
+    folder = Path(out_dir) / f"{split}{resolution}" / _check_name(scene, "scene")
+    return folder / f"disp0{method}.pfm", folder / f"time{method}.txt"
+
+
+def eth3d_paths(out_dir: str | os.PathLike, scene: str) -> tuple[Path, Path]:
+    """``(low_res_two_view/<scene>.pfm, .../<scene>.txt)``; ValueError for a bad name."""
+    folder = Path(out_dir) / "low_res_two_view"
+    _check_name(scene, "scene")
+    return folder / f"{scene}.pfm", folder / f"{scene}.txt"
+
+
 def write_middlebury(
     out_dir: str | os.PathLike,
     scene: str,
@@ -75,15 +98,7 @@ def write_middlebury(
     The time file holds only the runtime in seconds as an ASCII float.
     ``method`` must be alphanumeric (the benchmark uses ``_s`` as a suffix).
     """
-    if not _METHOD_RE.match(method):
-        raise ValueError(f"Middlebury method name must be letters and digits only, got {method!r}")
-    if split not in ("training", "test"):
-        raise ValueError(f"Middlebury split must be 'training' or 'test', got {split!r}")
-    if resolution not in ("F", "H", "Q"):
-        raise ValueError(f"Middlebury resolution must be F, H or Q, got {resolution!r}")
-    folder = Path(out_dir) / f"{split}{resolution}" / _check_name(scene, "scene")
-    pfm = folder / f"disp0{method}.pfm"
-    txt = folder / f"time{method}.txt"
+    pfm, txt = middlebury_paths(out_dir, scene, method, split, resolution)
     io.write_pfm(pfm, _check_disp(disp))
     io.write_text(txt, f"{float(seconds):.6f}\n")
     return pfm, txt
@@ -91,10 +106,7 @@ def write_middlebury(
 
 def write_eth3d(out_dir: str | os.PathLike, scene: str, disp: np.ndarray, seconds: float) -> tuple[Path, Path]:
     """Write ``low_res_two_view/<scene>.pfm`` and ``<scene>.txt`` (``runtime <s>``)."""
-    folder = Path(out_dir) / "low_res_two_view"
-    _check_name(scene, "scene")
-    pfm = folder / f"{scene}.pfm"
-    txt = folder / f"{scene}.txt"
+    pfm, txt = eth3d_paths(out_dir, scene)
     io.write_pfm(pfm, _check_disp(disp))
     io.write_text(txt, f"runtime {float(seconds):.6f}\n")
     return pfm, txt
@@ -121,6 +133,15 @@ class SubmissionWriter:
         self.out_dir = Path(out_dir)
         self.options = options
         self.written: list[Path] = []
+
+    def paths(self, name: str) -> list[Path]:
+        """The files ``add(name, ...)`` would write; ValueError for a name or option the
+        benchmark rejects, so a whole run can be checked before it starts."""
+        if self.kind == "kitti":
+            return [kitti_path(self.out_dir, name)]
+        if self.kind == "middlebury":
+            return list(middlebury_paths(self.out_dir, name, **self.options))
+        return list(eth3d_paths(self.out_dir, name))
 
     def add(self, name: str, disp: np.ndarray, seconds: float) -> list[Path]:
         if self.kind == "kitti":

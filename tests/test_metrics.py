@@ -83,3 +83,19 @@ def test_accepts_leading_singleton_and_rejects_shape_mismatch():
 def test_empty_accumulator():
     s = MetricAccumulator(3.0).summary()
     assert s.epe is None and s.bad is None and s.images == 0 and s.excluded == []
+
+
+def test_protocol_max_disp_is_192_or_the_larger_model_range():
+    from ps_jax.metrics import PROTOCOL_MAX_DISP, protocol_max_disp
+    assert PROTOCOL_MAX_DISP == 192
+    assert protocol_max_disp(64) == 192 and protocol_max_disp(None) == 192 and protocol_max_disp(576) == 576
+
+
+def test_saturated_fraction():
+    from ps_jax.metrics import saturated_fraction
+    d = np.full((10, 10), 10.0)
+    d[0, :3] = 63.2  # within 1 px of 64
+    d[1, 0] = 62.9  # not
+    d[2, 0] = np.nan  # left out of the count
+    assert saturated_fraction(d, 64) == pytest.approx(3 / 99)
+    assert saturated_fraction(np.full((2, 2), np.nan), 64) == 0.0

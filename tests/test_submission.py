@@ -79,3 +79,18 @@ def test_writer_dispatch(tmp_path):
         S.SubmissionWriter("sintel", tmp_path)
     with pytest.raises(ValueError, match=r"\[H,W\]"):
         w2.add("000008", np.zeros((2, 3, 4)), 1.0)
+
+
+def test_writer_paths_check_names_before_any_file(tmp_path):
+    w = S.SubmissionWriter("middlebury", tmp_path, method="Mine", split="training", resolution="H")
+    assert w.paths("Piano") == [tmp_path / "trainingH" / "Piano" / "disp0Mine.pfm",
+                                tmp_path / "trainingH" / "Piano" / "timeMine.txt"]
+    with pytest.raises(ValueError, match="scene 'My Scene' is not a plain file name"):
+        w.paths("My Scene")
+    with pytest.raises(ValueError, match="letters and digits"):
+        S.SubmissionWriter("middlebury", tmp_path, method="my-method").paths("Piano")
+    assert S.SubmissionWriter("kitti", tmp_path).paths("000001") == [tmp_path / "disp_0" / "000001_10.png"]
+    assert S.SubmissionWriter("eth3d", tmp_path).paths("delivery_area_1l")[0].name == "delivery_area_1l.pfm"
+    with pytest.raises(ValueError, match="not a plain file name"):
+        S.SubmissionWriter("eth3d", tmp_path).paths("../x")
+    assert list(tmp_path.iterdir()) == []
