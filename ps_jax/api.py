@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Optional, Tuple
@@ -11,11 +12,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import convert
+from . import memory
 from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
 DEFAULT_WEIGHTS = "ps_jax_tiny_synthetic.safetensors"
+# The default weights were trained with max_disp 64, which clips an 80 px shift to 42 px;
+# 128 covers ordinary photographs at the sizes this small model handles.
+DEFAULT_WEIGHTS_MAX_DISP = 128
 
 
 def pad_amounts(h: int, w: int, multiple: int = 32):
@@ -51,30 +56,73 @@ class Model:
         (t, b), (l, r) = pad_amounts(h, w)
         return h + t + b, w + l + r
 
-    def _check(self, left, right):
-        for name, x in (("left", left), ("right", right)):
-            if x.ndim not in (3, 4) or x.shape[-1] != 3:
-                raise ValueError(f"{name} image must be [H,W,3] or [B,H,W,3] RGB, got shape {tuple(x.shape)}")
-            if not (x.dtype == np.uint8 or np.issubdtype(x.dtype, np.floating)):
-                raise ValueError(f"{name} image must be uint8 or float (RGB 0..255), got dtype {x.dtype}")
-            if np.issubdtype(x.dtype, np.floating) and not np.all(np.isfinite(x)):
-                raise ValueError(f"{name} image contains NaN or inf")
+    @staticmethod
+    def _as_input(x, name: str, strict_range: bool) -> np.ndarray:
+        """One image or batch -> uint8 or native-endian float32, checked."""
+        x = np.asarray(x)
+        if x.ndim not in (3, 4) or x.shape[-1] != 3:
+            raise ValueError(f"{name} image must be [H,W,3] or [B,H,W,3] RGB, got shape {tuple(x.shape)}")
+        if x.ndim == 4 and x.shape[0] == 0:
+            raise ValueError(f"{name} batch is empty (shape {tuple(x.shape)}): give at least one image")
+        if x.dtype == np.uint8:
+            return x
+        if not np.issubdtype(x.dtype, np.floating):
+            raise ValueError(f"{name} image must be uint8 or float (RGB 0..255), got dtype {x.dtype}")
+        was_finite = bool(np.all(np.isfinite(x)))
+        # native byte order first: a '>f4' array handed to XLA as is is read byte-swapped
+        with np.errstate(over="ignore"):
+            x = x.astype(np.float32)
+        if not was_finite:
+            raise ValueError(f"{name} image contains NaN or inf")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{name} image has values beyond the float32 range (|x| > 3.4e38), "
+                             "which become inf in float32; give RGB 0..255")
+        if x.size and float(x.max()) <= 1.0:
+            msg = (f"{name} image is float with values in {float(x.min()):g}..{float(x.max()):g}: "
+                   "predict expects RGB 0..255 (multiply 0..1 images by 255)")
+            if strict_range:
+                raise ValueError(msg)
+            warnings.warn(msg, UserWarning, stacklevel=4)
+        return x
+
+    def _check(self, left, right, strict_range: bool = False):
+        """Validated ``(left, right)``: uint8 or native float32, ``[H,W,3]`` / ``[B,H,W,3]``."""
+        left = self._as_input(left, "left", strict_range)
+        right = self._as_input(right, "right", strict_range)
         if left.shape != right.shape:
             raise ValueError(f"left and right images differ in shape: {tuple(left.shape)} vs {tuple(right.shape)}")
         h, w = left.shape[-3:-1]
         if h < MIN_SIZE or w < MIN_SIZE:
             raise ValueError(f"images must be at least {MIN_SIZE}x{MIN_SIZE} pixels, got {h}x{w}")
+        return left, right
 
-    def predict(self, left, right, iters: int = 32) -> np.ndarray:
+    def param_bytes(self) -> int:
+        return int(sum(np.dtype(x.dtype).itemsize * int(np.prod(x.shape))
+                       for x in jax.tree_util.tree_leaves(self.params)))
+
+    def check_memory(self, height: int, width: int, batch: int = 1, max_memory: Optional[int] = None) -> int:
+        """Estimated bytes of a call at this size; raises `memory.MemoryLimitError` (a
+        ValueError) above ``max_memory`` (None: the machine's available memory)."""
+        return memory.check_memory(self.config, batch, height, width, self.padded_shape(height, width),
+                                   self.param_bytes(), max_memory)
+
+    def predict(self, left, right, iters: int = 32, strict_range: bool = False,
+                max_memory: Optional[int] = None) -> np.ndarray:
         """left/right `[H,W,3]` or `[B,H,W,3]` RGB 0..255 (uint8 or float), any size ->
-        float32 disparity `[H,W]` or `[B,H,W]` in pixels (left view)."""
-        left, right = np.asarray(left), np.asarray(right)
-        self._check(left, right)
+        float32 disparity `[H,W]` or `[B,H,W]` in pixels (left view).
+
+        Float images are converted to native float32 first and checked after the
+        cast. A float image whose maximum is <= 1 (a 0..1 image) gives a warning, or
+        a ValueError with ``strict_range=True``. A size whose estimated memory
+        (`ps_jax.memory.estimate_bytes`) exceeds ``max_memory`` bytes (None: the
+        machine's available memory) raises `memory.MemoryLimitError`."""
+        left, right = self._check(left, right, strict_range)
         if int(iters) < 1:
             raise ValueError(f"iters must be >= 1, got {iters}")
         single = left.ndim == 3
         if single:
             left, right = left[None], right[None]
+        self.check_memory(left.shape[1], left.shape[2], left.shape[0], max_memory)
         disp = np.asarray(_predict(self.params, left, right, cfg=self.config, iters=int(iters)))
         return disp[0] if single else disp
 
@@ -95,14 +143,17 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
     the original training's initialisation), or a directory written by
-    `convert/torch_to_flax.py`. None: the package's default weights (tiny preset);
-    if the package has none, a randomly initialised tiny model with `trained=False`.
+    `convert/torch_to_flax.py`. None: the package's default weights (tiny preset,
+    max_disp `DEFAULT_WEIGHTS_MAX_DISP` unless given); if the package has none, a
+    randomly initialised tiny model with `trained=False`.
     preset: a preset name or a config object, for widths whose head count the
     shapes cannot tell. max_disp: the cost-volume range (192, or 576 for the
     '576' checkpoints); it is not stored in torch weights.
     """
     trained = True
     if path is None:
+        if max_disp is None:
+            max_disp = DEFAULT_WEIGHTS_MAX_DISP
         path = _default_weights()
         if path is None:
             cfg = get_config(preset or "tiny")
