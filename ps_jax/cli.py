@@ -1,10 +1,15 @@
 """Command line: ``ps-jax infer``, ``ps-jax demo``, ``ps-jax eval``.
 
 Bad input (missing or unreadable files, pairs of different sizes, empty
-folders, checkpoints that do not fit) ends with exit code 2 and one line
-``ps-jax: error: <problem> (<file>)`` on stderr. Every output file is written
-atomically, and output folders are only created when the first file is
-written, so a run that fails on its first input leaves nothing behind.
+folders, checkpoints that do not fit, an output that would replace an input,
+a size over the memory estimate) ends with exit code 2 and one line
+``ps-jax: error: <problem> (<file>)`` on stderr. ``infer`` and ``eval`` check
+every input before the model loads. With ``--skip-bad`` bad inputs are
+reported and skipped; a run that skipped any input, or whose prediction for
+some pair was not finite (nothing is written for that pair), finishes its
+other pairs and exits with code 3. Every output file is written atomically,
+and output folders are only created when the first file is written, so a run
+that fails on its first input leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -17,9 +22,10 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Sequence
 
 import numpy as np
@@ -33,6 +39,8 @@ PROG = "ps-jax"
 IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp"}
 FORMATS = ("pfm", "png16", "npy")
 MOTORCYCLE = ("motorcycle_left.png", "motorcycle_right.png", "motorcycle_disp.npz")
+EXIT_BAD_INPUT = 2
+EXIT_INCOMPLETE = 3  # finished, but some pairs were skipped or gave a non-finite prediction
 
 
 class CLIError(Exception):
@@ -127,10 +135,12 @@ class Runner:
     is run once more so that every pair also gets a steady-state time.
     """
 
-    def __init__(self, model, iters: int, retime: bool = True):
+    def __init__(self, model, iters: int, retime: bool = True, **predict_options):
         self.model = model
         self.iters = iters
         self.retime = retime
+        # only options that were set are passed, so any object with predict(l, r, iters) works
+        self.options = {k: v for k, v in predict_options.items() if v is not None}
         self.compile_s: dict[tuple[int, int], float] = {}
         self.times: list[float] = []
 
@@ -144,7 +154,7 @@ class Runner:
     def _predict(self, left: np.ndarray, right: np.ndarray, path) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
         try:
-            disp = self.model.predict(left, right, iters=self.iters)
+            disp = self.model.predict(left, right, iters=self.iters, **self.options)
         except ValueError as e:
             raise CLIError(str(e), path) from None
         disp = np.asarray(disp, dtype=np.float32)
@@ -362,9 +372,9 @@ def _attach_gt(pairs: list[Pair], spec: str) -> None:
         pair.gt = f
 
 
-def _read_pair(pair: Pair) -> tuple[np.ndarray, np.ndarray]:
-    left = io.read_image(pair.left)
-    right = io.read_image(pair.right)
+def _read_pair(pair: Pair, max_pixels: int | None = io.MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
+    left = io.read_image(pair.left, max_pixels=max_pixels)
+    right = io.read_image(pair.right, max_pixels=max_pixels)
     if left.shape != right.shape:
         raise CLIError(
             f"left image is {left.shape[1]}x{left.shape[0]} but right image is {right.shape[1]}x{right.shape[0]}",
@@ -373,11 +383,12 @@ def _read_pair(pair: Pair) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-def _read_inputs(pair: Pair) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
-    left, right = _read_pair(pair)
+def _read_inputs(pair: Pair, max_pixels: int | None = io.MAX_PIXELS
+                 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    left, right = _read_pair(pair, max_pixels)
     if pair.gt is None:
         return left, right, None
-    gt = io.read_disparity(pair.gt)
+    gt = io.read_disparity(pair.gt, max_pixels=max_pixels)
     if gt[0].shape != left.shape[:2]:
         raise CLIError(
             f"ground truth is {gt[0].shape[1]}x{gt[0].shape[0]} but the images are "
@@ -386,9 +397,157 @@ def _read_inputs(pair: Pair) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, 
     return left, right, gt
 
 
-def _check_out_dir(out: Path) -> None:
+def _problem(e: Exception) -> str:
+    """One line for a bad-input exception (CLIError, ImageReadError, DatasetError)."""
+    if isinstance(e, CLIError):
+        return e.line()
+    return f"{_one_line(e.problem)} ({e.path})"
+
+
+BAD_INPUT = (CLIError, io.ImageReadError, ds_mod.DatasetError)
+
+
+def _check_range(left: np.ndarray, where, strict: bool) -> None:
+    # images are 8-bit here; values all <= 1 mean 0..1 data stored as bytes (a black picture)
+    if left.size and int(left.max()) <= 1:
+        msg = f"image values are all 0 or 1: expected RGB 0..255 (0..1 data saved as 8-bit?) ({where})"
+        if strict:
+            raise CLIError(msg)
+        print(f"{PROG}: warning: {msg}", file=sys.stderr)
+
+
+class Skips:
+    """Bad inputs met under ``--skip-bad`` and pairs whose prediction was not finite."""
+
+    def __init__(self, skip_bad: bool):
+        self.skip_bad = skip_bad
+        self.skipped: list[dict] = []
+        self.nonfinite: list[dict] = []
+
+    def bad(self, name: str, e: Exception, total: int) -> None:
+        """Record a bad input; without ``--skip-bad`` it stops the run (exit 2)."""
+        line = _problem(e)
+        if not self.skip_bad:
+            hint = "" if total == 1 else " (--skip-bad skips bad pairs and runs the rest)"
+            raise CLIError(line + hint) from None
+        self.skipped.append({"name": name, "problem": line})
+        print(f"{PROG}: skipped {name}: {line}", file=sys.stderr)
+
+    def check_finite(self, name: str, disp: np.ndarray, where) -> bool:
+        """True if ``disp`` is finite; otherwise report it (nothing is written for it)."""
+        n = int((~np.isfinite(disp)).sum())
+        if n == 0:
+            return True
+        self.nonfinite.append({"name": name, "nonfinite_pixels": n})
+        print(f"{PROG}: error: prediction for {name} has {n} non-finite pixels (NaN/inf) of {disp.size}; "
+              f"no picture written for it ({where})", file=sys.stderr)
+        return False
+
+    def exit_code(self) -> int:
+        if not (self.skipped or self.nonfinite):
+            return 0
+        print(f"{PROG}: incomplete: {len(self.skipped)} skipped, {len(self.nonfinite)} with a non-finite "
+              f"prediction (exit code {EXIT_INCOMPLETE})", file=sys.stderr)
+        return EXIT_INCOMPLETE
+
+
+def _warn_saturated(name: str, disp: np.ndarray, model_max: float | None, bar: "Progress") -> None:
+    if model_max is None:
+        return
+    frac = metrics_mod.saturated_fraction(disp, model_max)
+    if frac > metrics_mod.SATURATION_WARN:
+        bar.clear()
+        print(f"{PROG}: warning: {name}: {100 * frac:.1f} % of the pixels are within 1 px of the model's "
+              f"max_disp {model_max:g}; the scene likely has larger disparities than the model can "
+              f"represent (raise --max-disp)", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------
+# outputs: never over an input, writable before the work
+
+
+def _file_id(p: Path):
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def check_outputs(outputs: Sequence[Path], inputs: Sequence[Path], patterns: Sequence[str] = ()) -> None:
+    """Refuse (CLIError) an output that is an input (same resolved path, or the same
+    file through a link), lies in a folder that holds inputs (a later listing of that
+    folder would read it back), matches an input glob pattern, or repeats another output."""
+    by_path = {}
+    by_id = {}
+    dirs = {}
+    for p in inputs:
+        r = Path(p).resolve()
+        by_path[r] = p
+        dirs.setdefault(r.parent, p)
+        fid = _file_id(r)
+        if fid is not None:
+            by_id[fid] = p
+    dir_ids = {_file_id(d): p for d, p in dirs.items()}
+    dir_ids.pop(None, None)
+    abs_patterns = [os.path.abspath(x) for x in patterns]
+    seen: dict[Path, Path] = {}
+    resolved = [(o, Path(o).resolve()) for o in outputs]
+    for o, r in resolved:
+        hit = by_path.get(r) or by_id.get(_file_id(r))
+        if hit is not None:
+            raise CLIError(f"output {o} would overwrite the input {hit}; choose another --out")
+        if r in seen:
+            raise CLIError(f"two outputs would be written to the same file {o}")
+        seen[r] = o
+    checked_dirs: set[Path] = set()
+    for o, r in resolved:
+        if r.parent not in checked_dirs:
+            checked_dirs.add(r.parent)
+            hit = dirs.get(r.parent) or dir_ids.get(_file_id(r.parent))
+            if hit is not None:
+                raise CLIError(f"output folder {r.parent} holds input files (e.g. {hit}): outputs written there "
+                               "would mix with the inputs and be read as inputs; choose another --out")
+        for pat in abs_patterns:
+            if PurePath(str(r)).match(pat) or PurePath(os.path.abspath(o)).match(pat):
+                raise CLIError(f"output {o} matches the input pattern {pat}: a later run would read it as an "
+                               "input; choose another --out")
+
+
+def check_writable(out: Path) -> None:
+    """Refuse an output folder that cannot be created or written, before any work.
+
+    Creates what is missing, writes and removes a probe file, and removes the
+    folders it created, so nothing is left behind."""
     if out.exists() and not out.is_dir():
         raise CLIError("output path exists and is not a folder", out)
+    missing = []
+    d = out
+    while not d.exists() and d != d.parent:
+        missing.append(d)
+        d = d.parent
+    if d.exists() and not d.is_dir():
+        raise CLIError("output path lies below a file, not a folder", d)
+    created = []
+    try:
+        for m in reversed(missing):
+            m.mkdir()
+            created.append(m)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".ps_jax_probe.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise CLIError(f"output folder cannot be written: {e.strerror or e}", out) from None
+    finally:
+        for m in reversed(created):
+            try:
+                m.rmdir()
+            except OSError:
+                pass
+
+
+def _check_out_dir(out: Path) -> None:
+    check_writable(out)
 
 
 def _parse_formats(text: str) -> list[str]:
@@ -401,26 +560,75 @@ def _parse_formats(text: str) -> list[str]:
     return list(dict.fromkeys(fmts))
 
 
+def planned_outputs(out: Path, name: str, formats: Sequence[str], color: str, with_gt: bool) -> list[Path]:
+    """The files :func:`write_outputs` writes for one pair, in that order."""
+    targets = {"pfm": out / f"{name}.pfm", "png16": out / f"{name}_disp16.png", "npy": out / f"{name}.npy"}
+    paths = [targets[f] for f in formats]
+    if color != "none":
+        paths.append(out / f"{name}_color.png")
+    if with_gt:
+        paths.append(out / f"{name}_error.png")
+    return paths
+
+
 def write_outputs(
     out: Path, name: str, disp: np.ndarray, formats: Sequence[str], color: str,
     gt: tuple[np.ndarray, np.ndarray] | None = None, threshold: float = 3.0, max_disp: float | None = None,
 ) -> list[Path]:
     """Write the requested files for one prediction ``disp [H, W]``; return their paths."""
-    written = []
-    targets = {"pfm": out / f"{name}.pfm", "png16": out / f"{name}_disp16.png", "npy": out / f"{name}.npy"}
+    paths = planned_outputs(out, name, formats, color, gt is not None)
     writers = {"pfm": io.write_pfm, "png16": io.write_kitti_png, "npy": io.write_npy}
-    for f in formats:
-        writers[f](targets[f], disp)
-        written.append(targets[f])
+    for f, p in zip(formats, paths):
+        writers[f](p, disp)
+    k = len(formats)
     if color != "none":
-        p = out / f"{name}_color.png"
-        io.write_png(p, io.colorize(disp, cmap=color))
-        written.append(p)
+        io.write_png(paths[k], io.colorize(disp, cmap=color))
+        k += 1
     if gt is not None:
-        p = out / f"{name}_error.png"
-        io.write_png(p, io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
-        written.append(p)
-    return written
+        io.write_png(paths[k], io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
+    return paths
+
+
+_SIZE_UNITS = {"": 1, "K": 2 ** 10, "M": 2 ** 20, "G": 2 ** 30, "T": 2 ** 40}
+
+
+def parse_bytes(text: str) -> int:
+    """'8G', '512M', '1.5T' or a plain byte count -> bytes."""
+    t = str(text).strip().upper().removesuffix("IB").removesuffix("B")
+    unit = t[-1:] if t[-1:] in _SIZE_UNITS and t[-1:] else ""
+    try:
+        value = float(t[: len(t) - len(unit)])
+    except ValueError:
+        raise CLIError(f"--max-memory {text!r}: use a size such as 8G, 512M or a byte count") from None
+    if not math.isfinite(value) or value <= 0:
+        raise CLIError(f"--max-memory {text!r} must be positive")
+    return int(value * _SIZE_UNITS[unit])
+
+
+def _max_pixels(args) -> int | None:
+    mp = getattr(args, "max_megapixels", None)
+    if mp is None:
+        return io.MAX_PIXELS
+    if mp <= 0:
+        raise CLIError("--max-megapixels must be positive")
+    return int(mp * 1e6)
+
+
+def _check_memory(model, sizes, max_memory: int | None, skips: Skips, named: dict) -> set:
+    """Check the memory estimate of every distinct image size before running; return
+    the sizes refused under --skip-bad (without it the first refusal stops the run)."""
+    check = getattr(model, "check_memory", None)
+    refused = set()
+    if not callable(check):
+        return refused
+    for h, w in sorted(set(sizes)):
+        try:
+            check(h, w, 1, max_memory)
+        except ValueError as e:
+            name, where = named[(h, w)]
+            skips.bad(name, CLIError(str(e), where), 2)
+            refused.add((h, w))
+    return refused
 
 
 # ---------------------------------------------------------------------------
@@ -430,25 +638,58 @@ def write_outputs(
 def cmd_infer(args) -> int:
     formats = _parse_formats(args.format)
     out = Path(args.out)
-    _check_out_dir(out)
+    max_pixels = _max_pixels(args)
+    max_memory = parse_bytes(args.max_memory) if args.max_memory else None
+    if out.exists() and not out.is_dir():
+        raise CLIError("output path exists and is not a folder", out)
     pairs = resolve_pairs(args.inputs)
     if args.gt:
         _attach_gt(pairs, args.gt)
-    # read the first pair before the (slow) model load so bad input fails fast
-    first = _read_inputs(pairs[0])
+    inputs = [p for pair in pairs for p in (pair.left, pair.right, pair.gt) if p is not None]
+    patterns = [x for x in list(args.inputs) + ([args.gt] if args.gt else []) if glob.has_magic(x)]
+    planned = [o for pair in pairs for o in planned_outputs(out, pair.name, formats, args.color, pair.gt is not None)]
+    check_outputs(planned, inputs, patterns)
+    check_writable(out)
+    # every input is read once before the (slow) model load so bad input fails fast
+    skips = Skips(args.skip_bad)
+    good, sizes = [], {}
+    for pair in pairs:
+        try:
+            left, _, _ = _read_inputs(pair, max_pixels)
+            _check_range(left, pair.left, args.strict_range)
+        except BAD_INPUT as e:
+            skips.bad(pair.name, e, len(pairs))
+            continue
+        good.append(pair)
+        sizes.setdefault(left.shape[:2], (pair.name, pair.left))
+    if not good:
+        raise CLIError(f"none of the {len(pairs)} pairs can be read")
     model = _load_model(args)
     for line in _model_banner(model, args.dtype, args.iters):
         print(line, flush=True)
-    max_disp = _max_disp(model)
-    runner = Runner(model, args.iters, retime=not args.no_retime)
-    bar = Progress(len(pairs), "infer")
-    acc = metrics_mod.MetricAccumulator(args.threshold, max_disp)
-    n_files = 0
+    model_max = _max_disp(model)
+    eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
+    refused = _check_memory(model, sizes, max_memory, skips, sizes)
+    runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
+    bar = Progress(len(good), "infer")
+    acc = metrics_mod.MetricAccumulator(args.threshold, eval_max)
+    n_files = n_pairs = 0
     try:
-        for i, pair in enumerate(pairs):
-            left, right, gt = first if i == 0 else _read_inputs(pair)
-            disp, _ = runner(left, right, pair.left)
-            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, max_disp))
+        for pair in good:
+            try:
+                left, right, gt = _read_inputs(pair, max_pixels)
+                if left.shape[:2] in refused:
+                    continue
+                disp, _ = runner(left, right, pair.left)
+            except BAD_INPUT as e:
+                skips.bad(pair.name, e, len(pairs))
+                continue
+            if not skips.check_finite(pair.name, disp, pair.left):
+                bar.update(pair.name)
+                continue
+            _warn_saturated(pair.name, disp, model_max, bar)
+            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, eval_max))
+            n_pairs += 1
             if gt is not None:
                 r = acc.add(pair.name, disp, gt[0], gt[1])
                 if r.excluded:
@@ -458,14 +699,14 @@ def cmd_infer(args) -> int:
             bar.update(pair.name)
     finally:
         bar.clear()
-    print(f"wrote {n_files} files for {len(pairs)} pair(s) to {out}")
-    if args.gt and len(pairs) > 1:
+    print(f"wrote {n_files} files for {n_pairs} of {len(pairs)} pair(s) to {out}")
+    if args.gt and n_pairs > 1:
         s = acc.summary()
         if s.images:
             print(f"mean over {s.images} image(s): EPE {s.epe:.3f} px, Bad-{args.threshold:g} {s.bad:.2f} %")
     for line in runner.report():
         print(line)
-    return 0
+    return skips.exit_code()
 
 
 def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -503,9 +744,14 @@ def cmd_demo(args) -> int:
     model = _load_model(args)
     for line in _model_banner(model, args.dtype, args.iters):
         print(line, flush=True)
-    max_disp = _max_disp(model)
+    model_max = _max_disp(model)
+    max_disp = metrics_mod.protocol_max_disp(model_max)
     runner = Runner(model, args.iters)
     disp, _ = runner(left, right, "motorcycle")
+    skips = Skips(False)
+    if not skips.check_finite("motorcycle", disp, "motorcycle"):
+        return skips.exit_code()
+    _warn_saturated("motorcycle", disp, model_max, Progress(1))
     valid = np.isfinite(gt).astype(np.float32)
     threshold = 2.0
     files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp)
@@ -570,62 +816,124 @@ def cmd_eval(args) -> int:
     out = Path(args.out) if args.out else None
     if out is None and (args.save_pred or args.save_color or args.save_errormap or args.submission):
         raise CLIError("--save-pred, --save-color, --save-errormap and --submission need --out")
-    if out is not None:
-        _check_out_dir(out)
+    if out is not None and out.exists() and not out.is_dir():
+        raise CLIError("output path exists and is not a folder", out)
+    max_pixels = _max_pixels(args)
+    max_memory = parse_bytes(args.max_memory) if args.max_memory else None
     roots = _parse_roots(args.root, names)
     built = []
     for n in names:
         try:
-            built.append(ds_mod.build(n, roots[n], mask=args.mask, split=args.split))
+            d = ds_mod.build(n, roots[n], mask=args.mask, split=args.split)
         except ds_mod.DatasetError:
             raise
         except ValueError as e:
             raise CLIError(str(e), roots[n]) from None
-    # decode each dataset's first sample before the model load so bad files fail fast
-    firsts = [d[0] if len(d) else None for d in built]
-    model = _load_model(args)
-    for line in _model_banner(model, args.dtype, args.iters):
-        print(line, flush=True)
-    max_disp = _max_disp(model)
-    runner = Runner(model, args.iters, retime=not args.no_retime)
-    results = {}
-    rows = []
-    for n, dataset, first in zip(names, built, firsts):
+        d.max_pixels = max_pixels
+        built.append(d)
+    # plan every output and refuse names the submission writer rejects, before any work
+    writers = {}
+    planned, inputs = [], []
+    for n, dataset in zip(names, built):
+        entries = dataset.entries[: args.limit] if args.limit else dataset.entries
         cfg = ds_mod.get_config(n)
-        thr = args.threshold if args.threshold is not None else cfg.threshold
-        mask = (args.mask or cfg.mask) if cfg.mask else None
-        acc = metrics_mod.MetricAccumulator(thr, max_disp)
-        writer = None
+        for e in entries:
+            inputs.extend(p for p in (e.left, e.right, e.gt, e.mask) if p is not None)
+        if out is None:
+            continue
         if args.submission:
             opts = {}
             if args.submission == "middlebury":
                 opts = {"method": args.method, "split": args.split or "training",
                         "resolution": cfg.kwargs.get("resolution", "H")}
-            writer = sub_mod.SubmissionWriter(args.submission, out / n / "submission", **opts)
+            writers[n] = sub_mod.SubmissionWriter(args.submission, out / n / "submission", **opts)
+        for e in entries:
+            if args.save_pred:
+                planned.append(out / n / "pred" / f"{e.name}.pfm")
+            if args.save_color:
+                planned.append(out / n / "color" / f"{e.name}.png")
+            if args.save_errormap and e.gt is not None:
+                planned.append(out / n / "errormap" / f"{e.name}.png")
+            if n in writers:
+                try:
+                    planned.extend(writers[n].paths(e.name))
+                except ValueError as err:
+                    raise CLIError(f"--submission {args.submission}: {err}", e.left) from None
+    if out is not None:
+        planned += [out / "summary.json", out / "per_image.csv"]
+        check_outputs(planned, inputs)
+        check_writable(out)
+    # read every sample (images, ground truth, masks) before the model load
+    skips = Skips(args.skip_bad)
+    total = sum(len(d.entries[: args.limit] if args.limit else d.entries) for d in built)
+    todo, sizes = [], {}
+    for n, dataset in zip(names, built):
+        entries = dataset.entries[: args.limit] if args.limit else dataset.entries
+        keep = []
+        for i, e in enumerate(entries):
+            try:
+                s = dataset[i]
+                _check_range(s.left, e.left, args.strict_range)
+            except BAD_INPUT as err:
+                skips.bad(f"{n}/{e.name}", err, total)
+                continue
+            keep.append(i)
+            sizes.setdefault(s.left.shape[:2], (f"{n}/{e.name}", e.left))
+        todo.append(keep)
+    if not any(todo):
+        raise CLIError(f"none of the {total} samples can be read")
+    model = _load_model(args)
+    for line in _model_banner(model, args.dtype, args.iters):
+        print(line, flush=True)
+    model_max = _max_disp(model)
+    eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
+    refused = _check_memory(model, sizes, max_memory, skips, sizes)
+    runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
+    results = {}
+    rows = []
+    for n, dataset, keep in zip(names, built, todo):
+        cfg = ds_mod.get_config(n)
+        thr = args.threshold if args.threshold is not None else cfg.threshold
+        mask = (args.mask or cfg.mask) if cfg.mask else None
+        acc = metrics_mod.MetricAccumulator(thr, eval_max)
+        writer = writers.get(n)
         entries = dataset.entries[: args.limit] if args.limit else dataset.entries
         n_compile = len(runner.compile_s)
         t_start = len(runner.times)
-        bar = Progress(len(entries), n)
+        nonfinite = []
+        bar = Progress(len(keep), n)
         try:
-            for i in range(len(entries)):
-                s = first if i == 0 else dataset[i]
-                disp, seconds = runner(s.left, s.right, entries[i].left)
+            for i in keep:
+                try:
+                    s = dataset[i]
+                    if s.left.shape[:2] in refused:
+                        continue
+                    disp, seconds = runner(s.left, s.right, entries[i].left)
+                except BAD_INPUT as err:
+                    skips.bad(f"{n}/{entries[i].name}", err, total)
+                    continue
+                finite = skips.check_finite(f"{n}/{s.name}", disp, entries[i].left)
+                if not finite:
+                    nonfinite.append(s.name)
+                else:
+                    _warn_saturated(f"{n}/{s.name}", disp, model_max, bar)
                 row = {"dataset": n, "name": s.name, "epe": None, "bad": None, "valid_pixels": None,
-                       "excluded": None, "seconds": seconds}
+                       "excluded": None, "seconds": seconds, "status": "ok" if finite else "nonfinite"}
                 if s.disp is not None:
+                    # a non-finite prediction is scored as it is: infinite error inside the mask
                     r = acc.add(s.name, disp, s.disp, s.valid)
                     row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded)
                     if r.excluded:
                         bar.print(f"{n}/{s.name}: no valid pixel, excluded from the mean")
                 rows.append(row)
-                if out is not None:
+                if out is not None and finite:
                     if args.save_pred:
                         io.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
                     if args.save_color:
                         io.write_png(out / n / "color" / f"{s.name}.png", io.colorize(disp, cmap=args.color))
                     if args.save_errormap and s.disp is not None:
                         io.write_png(out / n / "errormap" / f"{s.name}.png",
-                                     io.error_map(disp, s.disp, s.valid, thr, max_disp=max_disp))
+                                     io.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))
                     if writer is not None:
                         writer.add(s.name, disp, seconds)
                 bar.update(s.name)
@@ -636,15 +944,19 @@ def cmd_eval(args) -> int:
         if summ.images:
             # the original's log line, for side-by-side comparison
             print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}")
+        skipped_here = [x for x in skips.skipped if x["name"].startswith(n + "/")]
         results[n] = {
             "root": str(roots[n]),
             "split": args.split,
             "mask": mask,
             "threshold": thr,
-            "max_disp": max_disp,
+            "max_disp": eval_max,
+            "model_max_disp": model_max,
             "images": len(entries),
             "scored_images": summ.images,
             "excluded": summ.excluded,
+            "skipped": skipped_here,
+            "nonfinite": nonfinite,
             "epe": _finite_or_none(summ.epe),
             "bad": _finite_or_none(summ.bad),
             "seconds_per_image": float(np.mean(times)) if times else None,
@@ -652,31 +964,33 @@ def cmd_eval(args) -> int:
         }
     # markdown table
     print()
-    print("| Dataset | Mask | Images | Excluded | EPE (px) | Bad (%) | Threshold (px) | s/image |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| Dataset | Mask | Images | Excluded | Skipped | EPE (px) | Bad (%) | Threshold (px) | s/image |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for n, r in results.items():
         print(f"| {n} | {r['mask'] or 'n/a'} | {r['scored_images']}/{r['images']} | {len(r['excluded'])} | "
-              f"{_fmt(r['epe'], 3)} | {_fmt(r['bad'], 2)} | {r['threshold']:g} | {_fmt(r['seconds_per_image'], 3)} |")
+              f"{len(r['skipped'])} | {_fmt(r['epe'], 3)} | {_fmt(r['bad'], 2)} | {r['threshold']:g} | "
+              f"{_fmt(r['seconds_per_image'], 3)} |")
     print()
     for line in runner.report():
         print(line)
     if out is not None:
         summary = {
             "model": {"name": getattr(model, "name", None), "checkpoint": args.checkpoint,
-                      "trained": getattr(model, "trained", None), "dtype": args.dtype, "max_disp": max_disp},
+                      "trained": getattr(model, "trained", None), "dtype": args.dtype, "max_disp": model_max},
             "iters": args.iters,
+            "complete": not (skips.skipped or skips.nonfinite),
             "datasets": results,
         }
         io.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
         buf = _stdio.StringIO()
-        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds"]
+        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status"]
         w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for row in rows:
             w.writerow({k: ("" if row[k] is None else row[k]) for k in cols})
         io.write_text(out / "per_image.csv", buf.getvalue())
         print(f"wrote {out / 'summary.json'} and {out / 'per_image.csv'}")
-    return 0
+    return skips.exit_code()
 
 
 # ---------------------------------------------------------------------------
@@ -690,6 +1004,21 @@ def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
+
+
+def _safety_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--skip-bad", action="store_true",
+                   help="report and skip unreadable or mismatched inputs instead of stopping; exit code 3 at the "
+                        "end if anything was skipped")
+    p.add_argument("--max-memory", default=None,
+                   help="refuse sizes whose estimated memory exceeds this (e.g. 16G; default: available memory)")
+    p.add_argument("--max-megapixels", type=float, default=None,
+                   help=f"refuse images whose header declares more pixels (default {io.MAX_PIXELS / 1e6:g})")
+    p.add_argument("--strict-range", action="store_true",
+                   help="refuse (instead of warning about) images whose values are all 0 or 1")
+    p.add_argument("--eval-max-disp", type=float, default=None,
+                   help="ground truth at or above this is not scored (default: the protocol's "
+                        f"{metrics_mod.PROTOCOL_MAX_DISP}, or the model's max_disp if larger)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -708,6 +1037,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=3.0, help="bad-pixel threshold for --gt (default 3)")
     p.add_argument("--no-retime", action="store_true",
                    help="do not rerun the first pair of each padded shape (its time then includes compilation)")
+    _safety_args(p)
     p.set_defaults(func=cmd_infer)
 
     p = sub.add_parser("demo", help="run on the Middlebury Motorcycle pair shipped with scikit-image")
@@ -736,6 +1066,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="PromptStereo", help="method name in Middlebury file names")
     p.add_argument("--no-retime", action="store_true",
                    help="do not rerun the first image of each padded shape")
+    _safety_args(p)
     p.set_defaults(func=cmd_eval)
     return parser
 

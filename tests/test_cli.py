@@ -40,7 +40,7 @@ class ConstModel:
     def padded_shape(self, h, w):
         return -(-h // 32) * 32, -(-w // 32) * 32
 
-    def predict(self, left, right, iters=32):
+    def predict(self, left, right, iters=32, **options):
         if left.shape != right.shape:
             raise ValueError("left and right differ in shape")
         self.calls.append((left.shape, iters))
@@ -282,14 +282,34 @@ def test_checkpoint_rejected_by_loader(tmp_path, capsys, monkeypatch):
     assert not (tmp_path / "out").exists()
 
 
-def test_failure_mid_run_keeps_only_complete_files(tmp_path, capsys, fake):
+def test_bad_pair_found_before_the_model_loads(tmp_path, capsys, fake):
     for s in ("A", "B"):
         _img(tmp_path / "in" / s / "im0.png")
         _img(tmp_path / "in" / s / "im1.png")
     (tmp_path / "in" / "B" / "im1.png").write_bytes(b"garbage")
     out = tmp_path / "out"
     rc, _, err = _run(capsys, "infer", tmp_path / "in", "--out", out, "--format", "pfm", "--color", "none")
-    _assert_error(rc, err, "cannot decode image", tmp_path / "in" / "B" / "im1.png")
+    _assert_error(rc, err, "cannot decode image", tmp_path / "in" / "B" / "im1.png", "--skip-bad")
+    # pair A was not run either: the check of every input comes first
+    assert not out.exists() and fake.calls == [] and fake.load_args == {}
+    _no_leftovers(tmp_path)
+
+
+def test_failure_mid_run_keeps_only_complete_files(tmp_path, capsys, fake):
+    for s in ("A", "B"):
+        _img(tmp_path / "in" / s / "im0.png")
+        _img(tmp_path / "in" / s / "im1.png", seed=3 if s == "B" else 0)
+    predict = fake.predict
+
+    def fails_on_b(left, right, iters=32, **kw):
+        if left[0, 0, 0] != right[0, 0, 0]:  # pair B (its right image differs)
+            raise ValueError("simulated failure")
+        return predict(left, right, iters, **kw)
+
+    fake.predict = fails_on_b
+    out = tmp_path / "out"
+    rc, _, err = _run(capsys, "infer", tmp_path / "in", "--out", out, "--format", "pfm", "--color", "none")
+    _assert_error(rc, err, "simulated failure", tmp_path / "in" / "B" / "im0.png")
     assert [p.name for p in out.iterdir()] == ["A.pfm"]
     assert io.read_pfm(out / "A.pfm").shape == (20, 30)
     _no_leftovers(tmp_path)
@@ -337,7 +357,7 @@ def test_eval_table_json_csv_and_outputs(tmp_path, capsys, fake):
     assert rc == 0, err
     # frame 0: 300 px error 1, 150 px error 4 -> EPE 2.0, Bad-3 = 150/450
     epe, bad = (300 * 1 + 150 * 4) / 450, 100 * 150 / 450
-    assert f"| KITTI2015 | all | 1/2 | 1 | {epe:.3f} | {bad:.2f} | 3 |" in stdout
+    assert f"| KITTI2015 | all | 1/2 | 1 | 0 | {epe:.3f} | {bad:.2f} | 3 |" in stdout
     summary = json.loads((out / "summary.json").read_text())
     r = summary["datasets"]["KITTI2015"]
     assert r["epe"] == pytest.approx(epe) and r["bad"] == pytest.approx(bad)
@@ -362,7 +382,7 @@ def test_eval_overrides_and_named_roots(tmp_path, capsys, fake):
     rc, stdout, _ = _run(capsys, "eval", "--dataset", "kitti2015", "--root", f"KITTI2015={tmp_path / 'kitti'}",
                          "--threshold", 0.5, "--limit", 1)
     assert rc == 0
-    assert f"| KITTI2015 | all | 1/1 | 0 | {2.0:.3f} | 100.00 | 0.5 |" in stdout
+    assert f"| KITTI2015 | all | 1/1 | 0 | 0 | {2.0:.3f} | 100.00 | 0.5 |" in stdout
 
 
 @pytest.mark.parametrize("argv, fragments", [

@@ -1,0 +1,53 @@
+"""Run the ps-jax command line with a stand-in model, for subprocess tests.
+
+    python tests/standin_cli.py infer ...
+
+The model is a constant prediction configured by the JSON in $PS_JAX_STANDIN:
+``value`` (px), ``max_disp``, ``nan_if_red`` (pairs whose left image has this
+red value at pixel (0, 0) predict NaN there). Every load and predict call is
+appended to the file $PS_JAX_STANDIN_LOG, so a test can prove the model was
+never loaded.
+"""
+import json
+import os
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+
+import ps_jax
+from ps_jax import cli
+
+
+class StandIn:
+    name = "standin"
+    trained = False
+
+    def __init__(self, spec):
+        self.spec = spec
+        self.config = SimpleNamespace(max_disp=spec.get("max_disp", 192))
+
+    def padded_shape(self, h, w):
+        return -(-h // 32) * 32, -(-w // 32) * 32
+
+    def predict(self, left, right, iters=32, **options):
+        _log("predict", list(left.shape))
+        disp = np.full(left.shape[:2], self.spec.get("value", 5.0), np.float32)
+        if "nan_if_red" in self.spec and int(left[0, 0, 0]) == self.spec["nan_if_red"]:
+            disp[0, 0] = np.nan
+        return disp
+
+
+def _log(*what):
+    with open(os.environ["PS_JAX_STANDIN_LOG"], "a") as f:
+        f.write(json.dumps(what) + "\n")
+
+
+def load_model(path=None, preset=None, max_disp=None, dtype="float32"):
+    _log("load", path)
+    return StandIn(json.loads(os.environ.get("PS_JAX_STANDIN", "{}")))
+
+
+if __name__ == "__main__":
+    ps_jax.load_model = load_model
+    sys.exit(cli.main(sys.argv[1:]))
