@@ -486,3 +486,28 @@ def test_real_checkpoint_that_does_not_fit(tmp_path, capsys, tiny_ckpt, motorcyc
                       "--out", tmp_path / "out")
     _assert_error(rc, err, "cannot load checkpoint", garbage)
     assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------- option parsing and output checks
+
+
+def test_parse_bytes():
+    assert cli.parse_bytes("8G") == 8 * 2 ** 30 and cli.parse_bytes("512m") == 512 * 2 ** 20
+    assert cli.parse_bytes("1.5TiB") == int(1.5 * 2 ** 40) and cli.parse_bytes("1000") == 1000
+    for bad in ("abc", "-1G", "0", "nanG"):
+        with pytest.raises(cli.CLIError, match="--max-memory"):
+            cli.parse_bytes(bad)
+
+
+def test_check_outputs_sees_links_and_duplicates(tmp_path):
+    src = _img(tmp_path / "in" / "l.png")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "hard.png").hardlink_to(src)
+    (out / "soft.png").symlink_to(src)
+    for name in ("hard.png", "soft.png"):
+        with pytest.raises(cli.CLIError, match=f"output {out / name} would overwrite the input {src}"):
+            cli.check_outputs([out / "x.pfm", out / name], [src])
+    with pytest.raises(cli.CLIError, match="two outputs would be written to the same file"):
+        cli.check_outputs([out / "a.pfm", out / "." / "a.pfm"], [src])
+    cli.check_outputs([out / "a.pfm", out / "a.png"], [src])  # no conflict: no error

@@ -47,8 +47,11 @@ def test_values_beyond_float32_range_are_refused(model, pair):
 
 def test_zero_to_one_images_warn_or_are_refused(model, pair):
     left, right = pair
-    with pytest.warns(UserWarning, match=r"left image is float with values in .*predict expects RGB 0..255"):
+    with pytest.warns(UserWarning) as rec:
         model.predict(left / 255.0, right / 255.0, iters=1)
+    msgs = [str(w.message) for w in rec]
+    assert len(msgs) == 2 and all("predict expects RGB 0..255" in m for m in msgs)
+    assert msgs[0].startswith("left image is float with values in") and msgs[1].startswith("right image")
     with pytest.raises(ValueError, match="predict expects RGB 0..255"):
         model.predict(left / 255.0, right / 255.0, iters=1, strict_range=True)
     with warnings.catch_warnings():
