@@ -614,20 +614,23 @@ def _max_pixels(args) -> int | None:
     return int(mp * 1e6)
 
 
-def _check_memory(model, sizes, max_memory: int | None, skips: Skips, named: dict) -> set:
-    """Check the memory estimate of every distinct image size before running; return
-    the sizes refused under --skip-bad (without it the first refusal stops the run)."""
+def _check_memory(model, sizes: dict, max_memory: int | None, skip_bad: bool) -> dict:
+    """Check the memory estimate of every distinct image size before running.
+
+    ``sizes`` maps ``(h, w)`` to the ``(name, file)`` of its first pair. Without
+    ``--skip-bad`` the first refused size stops the run; with it, return
+    ``{(h, w): message}`` of the refused sizes (every pair of such a size is skipped)."""
     check = getattr(model, "check_memory", None)
-    refused = set()
+    refused = {}
     if not callable(check):
         return refused
-    for h, w in sorted(set(sizes)):
+    for (h, w), (name, where) in sorted(sizes.items()):
         try:
             check(h, w, 1, max_memory)
         except ValueError as e:
-            name, where = named[(h, w)]
-            skips.bad(name, CLIError(str(e), where), 2)
-            refused.add((h, w))
+            if not skip_bad:
+                raise CLIError(str(e), where) from None
+            refused[(h, w)] = str(e)
     return refused
 
 
@@ -669,7 +672,7 @@ def cmd_infer(args) -> int:
         print(line, flush=True)
     model_max = _max_disp(model)
     eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
-    refused = _check_memory(model, sizes, max_memory, skips, sizes)
+    refused = _check_memory(model, sizes, max_memory, args.skip_bad)
     runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
     bar = Progress(len(good), "infer")
     acc = metrics_mod.MetricAccumulator(args.threshold, eval_max)
@@ -679,7 +682,7 @@ def cmd_infer(args) -> int:
             try:
                 left, right, gt = _read_inputs(pair, max_pixels)
                 if left.shape[:2] in refused:
-                    continue
+                    raise CLIError(refused[left.shape[:2]], pair.left)
                 disp, _ = runner(left, right, pair.left)
             except BAD_INPUT as e:
                 skips.bad(pair.name, e, len(pairs))
@@ -887,7 +890,7 @@ def cmd_eval(args) -> int:
         print(line, flush=True)
     model_max = _max_disp(model)
     eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
-    refused = _check_memory(model, sizes, max_memory, skips, sizes)
+    refused = _check_memory(model, sizes, max_memory, args.skip_bad)
     runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
     results = {}
     rows = []
@@ -907,7 +910,7 @@ def cmd_eval(args) -> int:
                 try:
                     s = dataset[i]
                     if s.left.shape[:2] in refused:
-                        continue
+                        raise CLIError(refused[s.left.shape[:2]], entries[i].left)
                     disp, seconds = runner(s.left, s.right, entries[i].left)
                 except BAD_INPUT as err:
                     skips.bad(f"{n}/{entries[i].name}", err, total)

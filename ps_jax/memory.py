@@ -49,14 +49,14 @@ def estimate_bytes(cfg: PromptStereoConfig, batch: int, height: int, width: int,
 
 
 def available_bytes() -> tuple[int, str]:
-    """``(bytes, where)``: the accelerator's memory limit if JAX reports one, else the
-    host's available memory (``MemAvailable``)."""
+    """``(bytes, where)``: the accelerator's memory limit (``bytes_limit``) if JAX reports
+    one, else the host's available memory (``MemAvailable``)."""
     try:
         import jax
 
         stats = jax.devices()[0].memory_stats() or {}
         if stats.get("bytes_limit"):
-            return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"free memory of {jax.devices()[0].device_kind}"
+            return int(stats["bytes_limit"]), f"memory of {jax.devices()[0].device_kind}"
     except Exception:  # noqa: BLE001 - any backend without memory_stats falls through to the host figure
         pass
     try:
@@ -80,6 +80,10 @@ def check_memory(cfg: PromptStereoConfig, batch: int, height: int, width: int, p
     need = estimate_bytes(cfg, batch, padded[0], padded[1], param_bytes)
     if limit is None:
         limit, where = available_bytes()
+        if where == "available host memory":
+            # the weights are already resident on the host: in the estimate, not in MemAvailable
+            limit += int(param_bytes)
+            where = "available host memory plus the loaded weights"
     else:
         where = "the given limit"
     if need > limit:

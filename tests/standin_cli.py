@@ -4,7 +4,8 @@
 
 The model is a constant prediction configured by the JSON in $PS_JAX_STANDIN:
 ``value`` (px), ``max_disp``, ``nan_if_red`` (pairs whose left image has this
-red value at pixel (0, 0) predict NaN there). Every load and predict call is
+red value at pixel (0, 0) predict NaN there), ``memory_per_pixel`` (a memory
+estimate in bytes per pixel, checked against ``max_memory`` like Model.check_memory). Every load and predict call is
 appended to the file $PS_JAX_STANDIN_LOG, so a test can prove the model was
 never loaded.
 """
@@ -29,6 +30,12 @@ class StandIn:
 
     def padded_shape(self, h, w):
         return -(-h // 32) * 32, -(-w // 32) * 32
+
+    def check_memory(self, h, w, batch=1, max_memory=None):
+        need = self.spec.get("memory_per_pixel", 0) * h * w * batch
+        if max_memory is not None and need > max_memory:
+            raise ValueError(f"a {w}x{h} pair needs about {need} bytes, over {max_memory}")
+        return need
 
     def predict(self, left, right, iters=32, **options):
         _log("predict", list(left.shape))

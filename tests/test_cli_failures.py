@@ -297,6 +297,22 @@ def test_strict_range_for_images_stored_as_0_or_1(tmp_path):
     one_error_line(err, "image values are all 0 or 1", tmp_path / "l.png")
 
 
+def test_sizes_over_the_memory_limit_stop_or_are_skipped(tmp_path):
+    for s, (h, w) in (("A", (20, 30)), ("B", (40, 60)), ("C", (40, 60)), ("D", (20, 30))):
+        img(tmp_path / "in" / s / "im0.png", h, w)
+        img(tmp_path / "in" / s / "im1.png", h, w)
+    out = tmp_path / "out"
+    argv = ["infer", tmp_path / "in", "--out", out, "--format", "pfm", "--color", "none", "--max-memory", 1000]
+    spec = {"memory_per_pixel": 1}  # 600 bytes for 30x20, 2400 for 60x40
+    rc, _, err, calls = run_cli(tmp_path, *argv, spec=spec)
+    assert rc == 2 and not out.exists() and [c[0] for c in calls] == ["load"]  # refused before any predict
+    one_error_line(err, "a 60x40 pair needs about 2400 bytes, over 1000", tmp_path / "in" / "B" / "im0.png")
+    rc, _, err, _ = run_cli(tmp_path, *argv, "--skip-bad", spec=spec)
+    assert rc == 3 and tree(out) == ["A.pfm", "D.pfm"]
+    assert "skipped B: a 60x40 pair needs about 2400 bytes" in err and "skipped C: a 60x40 pair" in err
+    assert "2 skipped, 0 with a non-finite prediction (exit code 3)" in err
+
+
 # ---------------------------------------------------------------- real model: memory estimate
 
 
