@@ -1084,15 +1084,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args) or 0
     except CLIError as e:
         print(f"{PROG}: error: {e.line()}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except (io.ImageReadError, ds_mod.DatasetError) as e:
         print(f"{PROG}: error: {_one_line(e.problem)} ({e.path})", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except OSError as e:
         # e.g. an output folder that cannot be written
         where = f" ({e.filename})" if e.filename else ""
         print(f"{PROG}: error: {_one_line(e.strerror or e)}{where}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130

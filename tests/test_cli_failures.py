@@ -123,7 +123,8 @@ def test_unwritable_out_is_found_before_inference(tmp_path):
     # the probe leaves nothing behind
     rc, _, err, _ = run_cli(tmp_path, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out",
                             tmp_path / "new" / "deep", "--format", "pfm", "--color", "none")
-    assert rc == 0, err and tree(tmp_path / "new") == ["deep/l.pfm"]
+    assert rc == 0, err
+    assert tree(tmp_path / "new") == ["deep/l.pfm"]
 
 
 # ---------------------------------------------------------------- validate first, --skip-bad
