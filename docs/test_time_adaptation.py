@@ -24,17 +24,6 @@ import numpy as np
 import optax
 
 
-def photometric_loss(disp, left, right, smooth=0.02):
-    """disp `[B,H,W]` px, images `[B,H,W,3]` 0..255 -> mean |left - right(x - d)| / 255
-    over pixels whose match is inside the right image, + smooth * mean |grad d| / W."""
-    from ps_jax import ops
-    warped = ops.warp_rows(right, disp)
-    inside = (jnp.arange(left.shape[2])[None, None, :] - disp >= 0).astype(left.dtype)[..., None]
-    photo = jnp.sum(inside * jnp.abs(left - warped)) / (3 * 255.0 * jnp.maximum(jnp.sum(inside), 1.0))
-    grad = jnp.mean(jnp.abs(jnp.diff(disp, axis=2))) + jnp.mean(jnp.abs(jnp.diff(disp, axis=1)))
-    return photo + smooth * grad / left.shape[2], photo
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default=None, help="default: the package's default weights")
@@ -45,6 +34,7 @@ def main(argv=None):
     import ps_jax
     from ps_jax.cli import load_motorcycle
     from ps_jax.metrics import image_metrics
+    from ps_jax.loss import photometric_loss
     from ps_jax.model import forward
 
     model = ps_jax.load_model(a.checkpoint)

@@ -170,7 +170,8 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
     head from DAv2, the stereo head a copy of its depth head, PRU level i from
     refinenet{i+1} (unless `cfg.pru_init` is "random" or the unit is a ConvGRU);
     everything else PyTorch's default init (seeded)."""
-    fresh = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
+    # jitted: the eager Linen init would run the forward op by op (minutes)
+    fresh = ck.params_to_state_dict(jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(seed)))
     mapped = {}
     for k, v in dav2_state.items():
         if k.startswith("pretrained."):

@@ -1,7 +1,10 @@
-"""The original training loss and metrics (util/loss.py::sequence_loss)."""
+"""The original training loss and metrics (util/loss.py::sequence_loss), and a
+self-supervised photometric loss for test-time adaptation."""
 from __future__ import annotations
 
 import jax.numpy as jnp
+
+from . import ops
 
 
 def loss_mask(gt, valid, max_disp):
@@ -43,3 +46,14 @@ def sequence_loss(init_disp_up, preds, gt, valid, max_disp=192):
     for t in (1, 3, 5):
         metrics[f"{t}px"] = _masked_mean((epe < t).astype(jnp.float32), m)
     return loss, {"terms": jnp.stack(terms), **metrics}
+
+
+def photometric_loss(disp, left, right, smooth=0.02):
+    """disp `[B,H,W]` px, images `[B,H,W,3]` 0..255 -> (mean |left - right(x - d)| / 255
+    over pixels whose match is inside the right image + smooth * mean |grad d| / W,
+    the photometric term alone). No ground truth: for test-time adaptation."""
+    warped = ops.warp_rows(right, disp)
+    inside = (jnp.arange(left.shape[2])[None, None, :] - disp >= 0).astype(left.dtype)[..., None]
+    photo = jnp.sum(inside * jnp.abs(left - warped)) / (3 * 255.0 * jnp.maximum(jnp.sum(inside), 1.0))
+    grad = jnp.mean(jnp.abs(jnp.diff(disp, axis=2))) + jnp.mean(jnp.abs(jnp.diff(disp, axis=1)))
+    return photo + smooth * grad / left.shape[2], photo
