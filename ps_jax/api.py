@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import convert
+from . import compile_cache, convert
 from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
@@ -28,13 +28,23 @@ def pad_amounts(h: int, w: int, multiple: int = 32):
 
 @functools.partial(jax.jit, static_argnames=("cfg", "iters"))
 def _predict(params, left, right, cfg: PromptStereoConfig, iters: int):
-    h, w = left.shape[1:3]
-    (t, b), (l, r) = pad_amounts(h, w)
-    pad = ((0, 0), (t, b), (l, r), (0, 0))
-    left = jnp.pad(left.astype(jnp.float32), pad, mode="edge")
-    right = jnp.pad(right.astype(jnp.float32), pad, mode="edge")
-    disp = forward(params, cfg, left, right, iters)["disp"]
-    return disp[:, t:t + h, l:l + w].astype(jnp.float32)
+    """left/right `[B,H,W,3]` float32 RGB 0..255, H and W multiples of 32 (padded on
+    the host, so every raw size that pads to one shape shares this executable) ->
+    float32 disparity `[B,H,W]` of the padded images."""
+    return forward(params, cfg, left, right, iters)["disp"].astype(jnp.float32)
+
+
+def pad_images(x: np.ndarray, multiple: int = 32):
+    """`[B,H,W,3]` (any real dtype) -> (float32 `[B,H',W',3]` replicate-padded with
+    `pad_amounts`, the (row, column) slices that crop the result back to H x W).
+    Runs in numpy: padding inside the jitted function would key its cache on the
+    raw size, and casting here lets uint8 and float inputs share one executable."""
+    h, w = x.shape[1:3]
+    (t, b), (l, r) = pad_amounts(h, w, multiple)
+    x = np.asarray(x, dtype=np.float32)
+    if t or b or l or r:
+        x = np.pad(x, ((0, 0), (t, b), (l, r), (0, 0)), mode="edge")
+    return x, (slice(t, t + h), slice(l, l + w))
 
 
 class Model:
@@ -75,7 +85,10 @@ class Model:
         single = left.ndim == 3
         if single:
             left, right = left[None], right[None]
+        left, crop = pad_images(left)
+        right, _ = pad_images(right)
         disp = np.asarray(_predict(self.params, left, right, cfg=self.config, iters=int(iters)))
+        disp = np.ascontiguousarray(disp[:, crop[0], crop[1]])
         return disp[0] if single else disp
 
     __call__ = predict
@@ -90,7 +103,7 @@ def _default_weights() -> Optional[Path]:
 
 
 def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: str = "float32",
-               seed: int = 0) -> Model:
+               seed: int = 0, compilation_cache: Optional[bool] = None) -> Model:
     """Load PromptStereo weights.
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
@@ -100,7 +113,11 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     preset: a preset name or a config object, for widths whose head count the
     shapes cannot tell. max_disp: the cost-volume range (192, or 576 for the
     '576' checkpoints); it is not stored in torch weights.
+    compilation_cache: jax's persistent compilation cache in the user cache folder
+    (see `ps_jax.compile_cache`); None follows `PS_JAX_COMPILATION_CACHE` (default
+    on), False leaves jax's configuration alone. A folder the user set wins.
     """
+    compile_cache.enable_compilation_cache(compilation_cache)
     trained = True
     if path is None:
         path = _default_weights()
