@@ -1,8 +1,9 @@
 """ps-jax: PromptStereo (zero-shot stereo matching) in JAX/Flax."""
 from .api import Model, load_model, pad_amounts
+from .export import load_exported, save_exported
 from .config import PRESETS, PromptStereoConfig, ViTConfig, get_config
 from .model import forward, init_params
 
 __all__ = ["Model", "load_model", "pad_amounts", "PRESETS", "PromptStereoConfig", "ViTConfig",
-           "get_config", "forward", "init_params"]
+           "get_config", "forward", "init_params", "load_exported", "save_exported"]
 __version__ = "0.1.0"

@@ -1,4 +1,4 @@
-"""Command line: ``ps-jax infer``, ``ps-jax demo``, ``ps-jax eval``.
+"""Command line: ``ps-jax infer``, ``ps-jax demo``, ``ps-jax eval``, ``ps-jax export``.
 
 Bad input (missing or unreadable files, pairs of different sizes, empty
 folders, checkpoints that do not fit) ends with exit code 2 and one line
@@ -200,12 +200,15 @@ def _load_model(args) -> object:
     if not callable(load):
         raise CLIError("the installed ps_jax has no load_model()")
     where = ckpt if ckpt is not None else "package default weights"
+    # load_model turns jax's persistent compilation cache on unless told not to
+    extra = {"compilation_cache": False} if getattr(args, "no_compilation_cache", False) else {}
     try:
         model = load(
             path=ckpt,
             preset=getattr(args, "preset", None),
             max_disp=getattr(args, "max_disp", None),
             dtype=getattr(args, "dtype", "float32"),
+            **extra,
         )
     except FileNotFoundError as e:
         raise CLIError(e.strerror or str(e) or "file not found", e.filename or where) from None
@@ -690,6 +693,9 @@ def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
+    p.add_argument("--no-compilation-cache", action="store_true",
+                   help="do not use the persistent compilation cache (~/.cache/ps-jax/xla; "
+                        "also PS_JAX_COMPILATION_CACHE=0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -737,7 +743,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-retime", action="store_true",
                    help="do not rerun the first image of each padded shape")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("export", help="write the inference at one size as a jax.export artefact",
+                       description="Write OUT/ (exported.bin, weights.safetensors, meta.json): the whole "
+                                   "inference, padding included, for float32 [B,H,W,3] inputs of exactly that "
+                                   "size; run it with ps_jax.load_exported(OUT) or jax.export.deserialize.")
+    _model_args(p)
+    p.add_argument("--size", required=True, metavar="HxW", help="input height x width, e.g. 384x768")
+    p.add_argument("--batch", type=int, default=1, help="batch size of the artefact (default 1)")
+    p.add_argument("--platform", default=None,
+                   help="comma list of platforms to lower for, e.g. cpu,cuda (default: this machine's)")
+    p.add_argument("out", metavar="OUT", help="output folder (must not exist)")
+    p.set_defaults(func=cmd_export)
     return parser
+
+
+def cmd_export(args) -> int:
+    from . import export as export_mod
+    try:
+        h, w = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise CLIError(f"--size must be HxW (e.g. 384x768), got {args.size!r}") from None
+    out = Path(args.out)
+    if out.exists():
+        raise CLIError("output exists, not overwriting", out)
+    model = _load_model(args)
+    platforms = [p.strip() for p in args.platform.split(",") if p.strip()] if args.platform else None
+    try:
+        export_mod.save_exported(out, model, h, w, batch=args.batch, iters=args.iters, platforms=platforms)
+    except ValueError as e:
+        raise CLIError(str(e), out) from None
+    print(f"wrote {out}: inputs float32 [{args.batch},{h},{w},3], {args.iters} iterations, "
+          f"dtype {args.dtype}", flush=True)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

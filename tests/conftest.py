@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+
+# Tests do not write to the user's compilation cache (the cache tests set their own).
+os.environ.setdefault("PS_JAX_COMPILATION_CACHE", "0")
 
 # Parity is asserted in full float32 (GPU matmuls would otherwise use TF32).
 jax.config.update("jax_default_matmul_precision", "highest")
