@@ -4,6 +4,7 @@ original training's initialisation from a DAv2 checkpoint; export back to torch.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import re
 from pathlib import Path
@@ -106,9 +107,62 @@ def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optiona
     return cfg
 
 
+@functools.lru_cache(maxsize=8)
 def reference_shapes(cfg: PromptStereoConfig):
-    """The param tree of `cfg` as ShapeDtypeStructs (no compute)."""
+    """The param tree of `cfg` as ShapeDtypeStructs (no compute; traced once per
+    config: callers only read it)."""
     return jax.eval_shape(lambda: init_params(cfg, jax.random.PRNGKey(0)))
+
+
+def torch_shapes(cfg: PromptStereoConfig) -> Dict[str, Tuple[int, ...]]:
+    """{torch state_dict key: torch-layout shape} of `cfg` (no compute)."""
+    out = {}
+    for path, s in ck.flatten(reference_shapes(cfg)).items():
+        key = ck.path_to_torch_key(path)
+        out[key] = tuple(ck._to_torch(key, np.broadcast_to(np.float32(0), s.shape)).shape)
+    return out
+
+
+def torch_default_init(shapes: Mapping[str, Tuple[int, ...]], keys=None, seed: int = 0) -> Dict[str, np.ndarray]:
+    """PyTorch's default initialisation in numpy of `keys` (default: all) of a
+    {torch key: torch shape} table, for Conv / ConvTranspose / Linear weights and
+    biases and norm weights / biases.
+
+    Weights and biases are U(-b, b), b = 1/sqrt(weight.shape[1] * prod(kernel)),
+    torch's fan_in for all three layer kinds (`layers.torch_uniform` computes the same
+    from the Flax shapes); norms are 1 / 0. Each tensor draws from its own stream
+    (seed, crc32 of the key), so a value does not depend on which other keys are
+    asked for. A key of another kind (pos_embed, cls_token, ...) raises KeyError.
+    """
+    import zlib
+    out = {}
+    for key in (shapes if keys is None else keys):
+        shape = shapes[key]
+        weight = key[:-len("bias")] + "weight" if key.endswith("bias") else key
+        if ck._LN.search(weight) and len(shape) == 1:
+            out[key] = (np.ones if key == weight else np.zeros)(shape, np.float32)
+            continue
+        if not key.endswith(("weight", "bias")) or len(shapes.get(weight, ())) < 2:
+            raise KeyError(f"no PyTorch default initialisation known for {key} {tuple(shape)}")
+        bound = 1.0 / np.sqrt(max(int(np.prod(shapes[weight][1:])), 1))
+        rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
+        out[key] = rng.uniform(-bound, bound, shape).astype(np.float32)
+    return out
+
+
+def fresh_state_dict(cfg: PromptStereoConfig, keys, seed: int = 0) -> Dict[str, np.ndarray]:
+    """Freshly initialised tensors (torch layout) for `keys` of `cfg`'s state_dict.
+
+    In numpy where every key is a conv / linear / norm tensor (well under a second);
+    else through Flax's init, which takes minutes on a CPU: eager, it dispatches every
+    op of a forward pass one by one; jitted, XLA:CPU compiles ~400 RNG kernels
+    (measured slower still: 428 s against 154 s eager for the tiny preset)."""
+    shapes = torch_shapes(cfg)
+    try:
+        return torch_default_init(shapes, keys, seed)
+    except KeyError:
+        full = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
+        return {k: full[k] for k in keys}
 
 
 def params_from_state_dict(state, cfg: PromptStereoConfig):
@@ -119,7 +173,7 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
     """A fresh PromptStereo initialised as the original training starts: ViT and mono
     head from DAv2, the stereo head a copy of its depth head, PRU level i from
     refinenet{i+1}; everything else PyTorch's default init (seeded)."""
-    fresh = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
+    shapes = torch_shapes(cfg)
     mapped = {}
     for k, v in dav2_state.items():
         if k.startswith("pretrained."):
@@ -133,14 +187,15 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
                 mapped[f"update_block.stereo_pru.{int(m.group(1)) - 1}.{m.group(2)}.{m.group(3)}"] = v
         else:
             raise ck.CheckpointError(f"unexpected tensor in the Depth Anything V2 checkpoint: {k} {tuple(v.shape)}")
-    problems = [f"{k}: DAv2 {tuple(v.shape)}, model expects {tuple(fresh[k].shape)}"
-                for k, v in mapped.items() if k in fresh and tuple(v.shape) != tuple(fresh[k].shape)]
-    problems += [f"{k} {tuple(v.shape)} has no place in the model" for k, v in mapped.items() if k not in fresh]
-    wanted = [k for k in fresh if k.startswith(("fnet.pretrained.", "fnet.mono_head.")) and k not in mapped]
+    problems = [f"{k}: DAv2 {tuple(v.shape)}, model expects {shapes[k]}"
+                for k, v in mapped.items() if k in shapes and tuple(v.shape) != shapes[k]]
+    problems += [f"{k} {tuple(v.shape)} has no place in the model" for k, v in mapped.items() if k not in shapes]
+    wanted = [k for k in shapes if k.startswith(("fnet.pretrained.", "fnet.mono_head.")) and k not in mapped]
     problems += [f"missing from the DAv2 checkpoint: {k.replace('fnet.mono_head.', 'depth_head.').replace('fnet.', '')} "
-                 f"{tuple(fresh[k].shape)}" for k in wanted]
+                 f"{shapes[k]}" for k in wanted]
     if problems:
         raise ck.CheckpointError("Depth Anything V2 checkpoint does not fit: " + "; ".join(problems))
+    fresh = fresh_state_dict(cfg, [k for k in shapes if k not in mapped], seed)
     fresh.update(mapped)
     return ck.state_dict_to_params(fresh, reference_shapes(cfg))
 

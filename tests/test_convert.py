@@ -152,11 +152,9 @@ def test_load_model_paths(tiny_dir, tmp_path):
 
 
 def test_custom_width_needs_preset():
-    import jax
-    import ps_jax
     from ps_jax.config import PRESETS, ViTConfig
     cfg = PRESETS["tiny"].replace(vit=ViTConfig(48, 12, 3, layers=(2, 5, 8, 11)))
-    state = ck.params_to_state_dict(ps_jax.init_params(cfg, jax.random.PRNGKey(0)))
+    state = {k: np.zeros(s, np.float32) for k, s in cv.torch_shapes(cfg).items()}  # shapes are all it needs
     with pytest.raises(ck.CheckpointError, match="embed_dim 48.*pass a preset"):
         cv.infer_config(state)
     assert cv.infer_config(state, preset=cfg) == cfg
