@@ -1,10 +1,15 @@
-"""Benchmark: compile time, steady-state inference, per-iteration cost and memory.
+"""Benchmark: compile time, steady-state inference, per-iteration cost, FLOPs and memory.
 
-    python -m ps_jax.bench --preset tiny small vitl --size 256x512 --iters 4 8 16 32
+    python -m ps_jax.bench --preset tiny small vitl --size 256 512 --size 384 768 --iters 4 8 16 32
 
-One JSON line per case on stdout. Weights are random (timing does not depend on
-them). `--hourglass` also times the 3-D hourglass alone against XLA's native 3-D
-(transposed) convolutions.
+One JSON line per case on stdout, then a linear fit per preset, size and dtype
+(fixed seconds + seconds per iteration) with the GFLOP of the fixed part and of one
+iteration from XLA's cost analysis and the GFLOP/s each part reaches, next to this
+machine's measured matmul peak (float32 and bfloat16 x bfloat16 -> float32),
+so the distance to the roofline shows. Weights are random (timing does not depend on
+them); the persistent compilation cache is not used (compile_s is a real compile).
+`--hourglass` also times the 3-D hourglass alone with its 3-D (transposed)
+convolutions on XLA's native ops instead of the depth-folded ones.
 """
 from __future__ import annotations
 
@@ -13,13 +18,19 @@ import json
 import resource
 import statistics
 import time
+from typing import Dict
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import get_config
-from .model import forward, init_params
+from . import checkpoint as ck
+from . import convert
+from .config import PromptStereoConfig, get_config
+from .model import forward
+
+OPS3D = ("folded", "native")
 
 
 def _rss_mb() -> float:
@@ -36,13 +47,62 @@ def _time(fn, args, runs):
     return statistics.median(ts)
 
 
-def bench_case(preset, h, w, iters, dtype, runs, params_cache):
+def random_params(cfg: PromptStereoConfig, seed: int = 0):
+    """Random weights for timing, without a Flax init (minutes on a CPU): torch's
+    default init where `convert.torch_default_init` knows it, N(0, 0.02) for the
+    rest (position / class tokens, LayerScale)."""
+    shapes = convert.torch_shapes(cfg)
+    rng = np.random.default_rng(seed)
+    state = {}
+    for k, s in shapes.items():
+        try:
+            state.update(convert.torch_default_init(shapes, [k], seed))
+        except KeyError:
+            state[k] = rng.normal(0.0, 0.02, s).astype(np.float32)
+    return ck.state_dict_to_params(state, convert.reference_shapes(cfg))
+
+
+def _flops(cost) -> float:
+    if isinstance(cost, (list, tuple)):  # older jax: one dict per computation
+        cost = cost[0] if cost else {}
+    return float((cost or {}).get("flops", 0.0))
+
+
+def flop_accounting(params, cfg: PromptStereoConfig, h: int, w: int, batch: int = 1) -> Dict[str, float]:
+    """GFLOP of the fixed part (everything but the iterations) and of one iteration
+    at a padded size, from XLA's cost analysis of the lowered programs (no compile).
+
+    XLA counts a while-loop body once whatever its trip count, so the fixed part is
+    the program with 0 iterations and one iteration is the 1-iteration program minus it.
+    """
+    x = jax.ShapeDtypeStruct((batch, h, w, 3), jnp.float32)
+
+    def gflop(iters):
+        fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
+        return _flops(fn.lower(params, x, x).cost_analysis()) / 1e9
+
+    fixed = gflop(0)
+    return dict(fixed_gflop=fixed, per_iter_gflop=gflop(1) - fixed)
+
+
+def matmul_peak(dtype: str = "float32", n: int = 2048, runs: int = 5) -> float:
+    """GFLOP/s of an n x n matmul on this machine, accumulating in float32
+    (bfloat16: bf16 x bf16 -> f32, the mixed-precision kernels)."""
+    rng = np.random.default_rng(0)
+    a = jnp.asarray(rng.standard_normal((n, n)), jnp.dtype(dtype))
+    b = jnp.asarray(rng.standard_normal((n, n)), jnp.dtype(dtype))
+    fn = jax.jit(lambda a, b: jnp.dot(a, b, preferred_element_type=jnp.float32))
+    return 2 * n ** 3 / _time(fn, (a, b), runs) / 1e9
+
+
+def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None):
     cfg = get_config(preset).replace(dtype=dtype)
-    key = (preset, dtype)
-    if key not in params_cache:
+    if preset not in params_cache:
         params_cache.clear()
-        params_cache[key] = init_params(get_config(preset), jax.random.PRNGKey(0))
-    params = params_cache[key]
+        params_cache[preset] = random_params(get_config(preset))
+    params = params_cache[preset]
+    if flops_cache is not None and (preset, h, w, dtype) not in flops_cache:
+        flops_cache[(preset, h, w, dtype)] = flop_accounting(params, cfg, h, w)
     rng = np.random.default_rng(0)
     left = jnp.asarray(rng.uniform(0, 255, (1, h, w, 3)).astype(np.float32))
     right = jnp.roll(left, -8, axis=2)
@@ -53,16 +113,72 @@ def bench_case(preset, h, w, iters, dtype, runs, params_cache):
     mem = compiled.memory_analysis()
     temp_mb = getattr(mem, "temp_size_in_bytes", 0) / 2 ** 20 if mem is not None else None
     sec = _time(compiled, (params, left, right), runs)
-    return dict(preset=preset, size=f"{h}x{w}", iters=iters, dtype=dtype, compile_s=round(compile_s, 2),
-                seconds=round(sec, 4), xla_temp_mb=None if temp_mb is None else round(temp_mb, 1),
-                peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind)
+    row = dict(preset=preset, size=[h, w], iters=iters, dtype=dtype, compile_s=round(compile_s, 2),
+               seconds=round(sec, 4), xla_temp_mb=None if temp_mb is None else round(temp_mb, 1),
+               peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind)
+    if flops_cache is not None:
+        f = flops_cache[(preset, h, w, dtype)]
+        total = f["fixed_gflop"] + iters * f["per_iter_gflop"]
+        row.update(gflop=round(total, 3), gflop_per_s=round(total / sec, 1))
+    return row
+
+
+def _native_3d(next_fun, args, kwargs, context):
+    """Flax method interceptor: 3-D Conv / ConvTranspose layers on XLA's native
+    conv_general_dilated / conv_transpose, the same parameters and bias."""
+    from .layers import Conv, ConvTranspose
+    m = context.module
+    if context.method_name != "__call__" or not isinstance(m, (Conv, ConvTranspose)) or m.ndim != 3:
+        return next_fun(*args, **kwargs)
+    x = args[0]
+    k = m.get_variable("params", "kernel").astype(x.dtype)
+    dn = ("NDHWC", "DHWIO", "NDHWC")
+    if isinstance(m, Conv):
+        y = jax.lax.conv_general_dilated(x, k, (m.stride,) * 3, [(m.padding, m.padding)] * 3,
+                                         dimension_numbers=dn)
+    else:  # k4 s2 p1, the only 3-D transposed conv the model has
+        y = jax.lax.conv_transpose(x, jnp.swapaxes(k, -1, -2), (2, 2, 2), [(2, 2)] * 3,
+                                   dimension_numbers=dn, transpose_kernel=True)
+    if m.use_bias:
+        y = y + m.get_variable("params", "bias").astype(y.dtype)
+    return y
+
+
+def hourglass_apply(ops3d: str = "folded"):
+    """`apply(params, volume, feats)` of the 3-D hourglass with its 3-D convolutions
+    as the model computes them ("folded": depth taps folded into 2-D convolutions,
+    transposed convs as sub-pixel convolutions) or on XLA's native 3-D ops ("native")."""
+    from .cost_volume import Hourglass
+    if ops3d not in OPS3D:
+        raise ValueError(f"ops3d must be one of {OPS3D}, got {ops3d!r}")
+
+    def apply(params, vol, feats):
+        hg = Hourglass(vol.shape[-1])
+        if ops3d == "native":
+            with nn.intercept_methods(_native_3d):
+                return hg.apply(params, vol, feats)
+        return hg.apply(params, vol, feats)
+
+    return apply
+
+
+def hourglass_params(groups: int, vol, feats, seed: int = 0):
+    """Random hourglass params (shapes by jax.eval_shape; XLA:CPU takes a minute to
+    compile the RNG kernels of a jitted Flax init). Kernels U(+-1/sqrt(fan_in))."""
+    from .cost_volume import Hourglass
+    shapes = jax.eval_shape(Hourglass(groups).init, jax.random.PRNGKey(0), vol, feats)
+    rng = np.random.default_rng(seed)
+
+    def draw(s):
+        bound = 1.0 / np.sqrt(max(int(np.prod(s.shape[:-1])), 1))
+        return jnp.asarray(rng.uniform(-bound, bound, s.shape).astype(np.float32))
+
+    return jax.tree_util.tree_map(draw, shapes)
 
 
 def bench_hourglass(preset, h, w, runs):
-    """Our hourglass (depth-folded 3-D convs, sub-pixel transposed convs) vs XLA's
-    native conv3d / conv_transpose on the same weights."""
-    from . import ops
-    from .cost_volume import Hourglass
+    """The hourglass with the model's 3-D ops vs XLA's native conv3d / conv_transpose
+    on the same weights."""
     cfg = get_config(preset)
     g, d = cfg.gwc_group, cfg.num_disp
     hh, ww = h // 4, w // 4
@@ -70,59 +186,62 @@ def bench_hourglass(preset, h, w, runs):
     vol = jnp.asarray(rng.standard_normal((1, d, hh, ww, g)).astype(np.float32))
     feats = [jnp.asarray(rng.standard_normal((1, hh >> i, ww >> i, c)).astype(np.float32))
              for i, c in enumerate(cfg.feat_dim)]
-    hg = Hourglass(g)
-    p = hg.init(jax.random.PRNGKey(0), vol, feats)
-    ours = jax.jit(lambda p, v, f: hg.apply(p, v, f))
-    out = {"preset": preset, "size": f"{h}x{w}", "part": "hourglass", "ours_s": round(_time(ours, (p, vol, feats), runs), 4)}
-
-    def native_conv3d(x, k, stride=1, padding=0):
-        return jax.lax.conv_general_dilated(x, k.astype(x.dtype), (stride,) * 3, [(padding, padding)] * 3,
-                                            dimension_numbers=("NDHWC", "DHWIO", "NDHWC"))
-
-    def native_convt3d(x, k):
-        return jax.lax.conv_transpose(x, jnp.swapaxes(k, -1, -2), (2, 2, 2), [(2, 2)] * 3,
-                                      dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), transpose_kernel=True)
-
-    orig = ops.conv3d, ops.conv_transpose3d_k4s2p1
-    ops.conv3d, ops.conv_transpose3d_k4s2p1 = native_conv3d, native_convt3d
-    try:
-        native = jax.jit(lambda p, v, f: hg.apply(p, v, f))
-        ref = native(p, vol, feats)
-        out["native_s"] = round(_time(native, (p, vol, feats), runs), 4)
-        out["max_abs_diff"] = float(jnp.abs(ref - ours(p, vol, feats)).max())
-    finally:
-        ops.conv3d, ops.conv_transpose3d_k4s2p1 = orig
+    p = hourglass_params(g, vol, feats)
+    ours = jax.jit(hourglass_apply("folded"))
+    native = jax.jit(hourglass_apply("native"))
+    out = {"preset": preset, "size": [h, w], "part": "hourglass", "ours_s": round(_time(ours, (p, vol, feats), runs), 4),
+           "native_s": round(_time(native, (p, vol, feats), runs), 4)}
+    out["max_abs_diff"] = float(jnp.abs(native(p, vol, feats) - ours(p, vol, feats)).max())
     return out
+
+
+def _fit(rows, flops):
+    x = np.array([r["iters"] for r in rows], float)
+    y = np.array([r["seconds"] for r in rows], float)
+    slope, icpt = np.polyfit(x, y, 1)
+    fit = dict(fit="seconds = fixed + per_iter * iters", fixed_s=round(icpt, 4), per_iter_s=round(slope, 4))
+    if flops is not None:
+        fit.update(fixed_gflop=round(flops["fixed_gflop"], 3), per_iter_gflop=round(flops["per_iter_gflop"], 3),
+                   fixed_gflop_per_s=round(flops["fixed_gflop"] / icpt, 1) if icpt > 0 else None,
+                   per_iter_gflop_per_s=round(flops["per_iter_gflop"] / slope, 1) if slope > 0 else None)
+    return fit
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", nargs="+", default=["tiny", "small", "vitl"])
-    ap.add_argument("--size", nargs="+", default=["256x512"])
+    ap.add_argument("--size", type=int, nargs=2, action="append", metavar=("H", "W"),
+                    help="input height and width, multiples of 32; repeat for several (default 256 512)")
     ap.add_argument("--iters", nargs="+", type=int, default=[4, 8, 16, 32])
     ap.add_argument("--dtype", nargs="+", default=["float32"])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--hourglass", action="store_true")
+    ap.add_argument("--no-flops", action="store_true", help="skip the FLOP accounting")
+    ap.add_argument("--no-peak", action="store_true", help="skip the float32 / bfloat16 matmul peak probe")
     args = ap.parse_args(argv)
-    cache = {}
+    sizes = args.size or [[256, 512]]
+    bad = [f"{h}x{w}" for h, w in sizes if h % 32 or w % 32 or min(h, w) < 64]
+    if bad:
+        ap.error(f"--size must be multiples of 32 and at least 64, got {', '.join(bad)}")
+    if not args.no_peak:
+        print(json.dumps(dict(part="matmul_peak", n=2048, device=jax.devices()[0].device_kind,
+                              float32_gflop_per_s=round(matmul_peak("float32"), 1),
+                              bfloat16_gflop_per_s=round(matmul_peak("bfloat16"), 1))), flush=True)
+    cache, flops = {}, None if args.no_flops else {}
     for preset in args.preset:
-        for size in args.size:
-            h, w = (int(v) for v in size.lower().split("x"))
+        for h, w in sizes:
             if args.hourglass:
                 print(json.dumps(bench_hourglass(preset, h, w, args.runs)), flush=True)
-            rows = []
             for dtype in args.dtype:
+                rows = []
                 for it in args.iters:
-                    r = bench_case(preset, h, w, it, dtype, args.runs, cache)
+                    r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops)
                     rows.append(r)
                     print(json.dumps(r), flush=True)
                 if len(rows) >= 2:  # linear fit: fixed cost + per-iteration cost
-                    x = np.array([r["iters"] for r in rows if r["dtype"] == dtype], float)
-                    y = np.array([r["seconds"] for r in rows if r["dtype"] == dtype], float)
-                    slope, icpt = np.polyfit(x, y, 1)
-                    print(json.dumps(dict(preset=preset, size=size, dtype=dtype, fit="seconds = fixed + per_iter * iters",
-                                          fixed_s=round(icpt, 4), per_iter_s=round(slope, 4))), flush=True)
-                rows = []
+                    print(json.dumps(dict(preset=preset, size=[h, w], dtype=dtype,
+                                          **_fit(rows, None if flops is None else flops[(preset, h, w, dtype)]))),
+                          flush=True)
 
 
 if __name__ == "__main__":

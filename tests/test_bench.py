@@ -1,0 +1,86 @@
+"""ps_jax.bench pieces: FLOP accounting, the 3-D op switch, random weights, arguments
+(no timing assertions)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ps_jax import bench
+from ps_jax import checkpoint as ck
+from ps_jax import convert
+from ps_jax.config import get_config
+from ps_jax.model import forward
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    cfg = get_config("tiny")
+    return bench.random_params(cfg), cfg
+
+
+def test_random_params_fit_the_model(tiny):
+    params, cfg = tiny
+    flat, ref = ck.flatten(params), ck.flatten(convert.reference_shapes(cfg))
+    assert set(flat) == set(ref) and all(flat[k].shape == ref[k].shape for k in ref)
+    assert all(np.all(np.isfinite(v)) and np.any(v != 0) for k, v in flat.items() if k[-1] != "bias")
+
+
+def test_flop_accounting_is_consistent(tiny):
+    """Fixed part and one iteration are positive, and the fully unrolled 3-iteration
+    program costs fixed + 3 x per-iteration (XLA counts a loop body once)."""
+    params, cfg = tiny
+    f = bench.flop_accounting(params, cfg, 64, 128)
+    assert f["fixed_gflop"] > 0.05 and f["per_iter_gflop"] > 0.01, f
+    x = jax.ShapeDtypeStruct((1, 64, 128, 3), jnp.float32)
+    ucfg = cfg.replace(unroll=True)
+    lowered = jax.jit(lambda p, l, r: forward(p, ucfg, l, r, 3)["disp"]).lower(params, x, x)
+    three = bench._flops(lowered.cost_analysis()) / 1e9
+    assert three == pytest.approx(f["fixed_gflop"] + 3 * f["per_iter_gflop"], rel=0.01)
+    # batch 2 doubles the work (to the loop bookkeeping)
+    f2 = bench.flop_accounting(params, cfg, 64, 128, batch=2)
+    assert f2["per_iter_gflop"] == pytest.approx(2 * f["per_iter_gflop"], rel=0.01)
+    fit = bench._fit([dict(iters=1, seconds=0.3), dict(iters=3, seconds=0.5)], f)
+    assert fit["fixed_s"] == pytest.approx(0.2) and fit["per_iter_s"] == pytest.approx(0.1)
+    assert fit["per_iter_gflop_per_s"] == pytest.approx(round(f["per_iter_gflop"] / 0.1, 1), rel=1e-3)
+
+
+def _convs(jaxpr):
+    """Operand ranks of every convolution in a jaxpr, nested ones included."""
+    from jax.extend.core import jaxprs_in_params
+    out = []
+    for e in jaxpr.eqns:
+        if e.primitive.name == "conv_general_dilated":
+            out.append(e.invars[0].aval.ndim)
+        for sub in jaxprs_in_params(e.params):
+            out += _convs(sub)
+    return out
+
+
+def test_hourglass_op_switch():
+    """"native" really runs XLA's 3-D convolutions (rank-5 operands), "folded" none,
+    and both compute the same volume."""
+    cfg = get_config("tiny")
+    g, d, hh, ww = cfg.gwc_group, cfg.num_disp, 8, 16
+    rng = np.random.default_rng(0)
+    vol = jnp.asarray(rng.standard_normal((1, d, hh, ww, g)), jnp.float32)
+    feats = [jnp.asarray(rng.standard_normal((1, hh >> i, ww >> i, c)), jnp.float32)
+             for i, c in enumerate(cfg.feat_dim)]
+    p = bench.hourglass_params(g, vol, feats)
+    folded, native = bench.hourglass_apply("folded"), bench.hourglass_apply("native")
+    ranks = {name: _convs(jax.make_jaxpr(fn)(p, vol, feats).jaxpr) for name, fn in
+             (("folded", folded), ("native", native))}
+    assert 5 not in ranks["folded"] and ranks["native"].count(5) >= 8, ranks
+    a, b = np.asarray(jax.jit(folded)(p, vol, feats)), np.asarray(jax.jit(native)(p, vol, feats))
+    assert np.abs(a - b).max() <= 1e-4 * max(np.abs(a).max(), 1.0)
+    with pytest.raises(ValueError, match="ops3d"):
+        bench.hourglass_apply("cudnn")
+
+
+def test_size_arguments(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--preset", "tiny", "--size", "65", "128"])
+    assert "--size must be multiples of 32" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--size", "64x128"])
