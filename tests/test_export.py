@@ -94,3 +94,13 @@ def test_cli_export(tmp_path, capsys):
     assert cli.main(["export", "--size", "64x128", str(out)]) == 2
     assert "output exists" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_lowers_for_several_platforms(model):
+    """One artefact for CPU and CUDA (lowering only: this test needs no GPU)."""
+    exp = ex.export_model(model, 64, 128, batch=1, iters=1, platforms=("cpu", "cuda"))
+    assert exp.platforms == ("cpu", "cuda")
+    back = jax.export.deserialize(exp.serialize())
+    assert back.platforms == ("cpu", "cuda") and tuple(back.out_avals[0].shape) == (1, 64, 128)
+    with pytest.raises(ValueError, match="at least 64x64"):
+        ex.export_model(model, 32, 128)
