@@ -6,6 +6,8 @@ disk instead of compiling it again. The cache lives in the user cache folder
 
 - Off switch: `PS_JAX_COMPILATION_CACHE=0` in the environment,
   `load_model(..., compilation_cache=False)` or `ps-jax ... --no-compilation-cache`.
+- JAX's cache is process-wide, so the first call in a process decides; a later
+  `compilation_cache=False` does not turn off a cache an earlier call turned on.
 - A user's own setting wins: if `jax_compilation_cache_dir` is already set (by
   `jax.config.update` or `JAX_COMPILATION_CACHE_DIR`), nothing here touches jax's
   configuration, whatever the switch says.

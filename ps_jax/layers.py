@@ -124,7 +124,7 @@ class Linear(nn.Module):
         cin = x.shape[-1]
         kernel = self.param("kernel", torch_uniform(cin), (cin, self.features))
         bias = self.param("bias", torch_uniform(cin), (self.features,))
-        return jnp.einsum("...i,io->...o", x, kernel.astype(x.dtype)) + bias.astype(x.dtype)
+        return ops.einsum("...i,io->...o", x, kernel.astype(x.dtype)) + bias.astype(x.dtype)
 
 
 class LayerNorm(nn.Module):

@@ -22,6 +22,18 @@ def _pairs(p, n):
     return [tuple(q) if not isinstance(q, int) else (q, q) for q in p]
 
 
+def accumulation(x):
+    """`preferred_element_type` of a product with operand `x`: float32 accumulation
+    for low-precision (bfloat16) operands, the result then rounded back to x's dtype;
+    None for float32, which leaves the float32 program exactly as it was."""
+    return None if x.dtype == jnp.float32 else jnp.float32
+
+
+def einsum(spec, a, b):
+    """jnp.einsum in a's dtype, accumulating in float32 for bfloat16 operands."""
+    return jnp.einsum(spec, a, b, preferred_element_type=accumulation(a)).astype(a.dtype)
+
+
 def conv2d(x, kernel, stride=1, padding=0, dilation=1):
     """2-D convolution. x `[B,H,W,C]`, kernel `[kh,kw,C,O]` -> `[B,H',W',O]`.
 
@@ -30,10 +42,10 @@ def conv2d(x, kernel, stride=1, padding=0, dilation=1):
     s = (stride, stride) if isinstance(stride, int) else tuple(stride)
     kernel = kernel.astype(x.dtype)
     if kernel.shape[0] == kernel.shape[1] == 1 and s == (1, 1) and padding == 0:
-        return jnp.einsum("bhwc,co->bhwo", x, kernel[0, 0])
+        return einsum("bhwc,co->bhwo", x, kernel[0, 0])
     return lax.conv_general_dilated(
         x, kernel, s, _pairs(padding, 2), rhs_dilation=(dilation, dilation),
-        dimension_numbers=_DN2)
+        dimension_numbers=_DN2, preferred_element_type=accumulation(x)).astype(x.dtype)
 
 
 def conv3d(x, kernel, stride=1, padding=0):
@@ -46,7 +58,7 @@ def conv3d(x, kernel, stride=1, padding=0):
     b, d = x.shape[:2]
     kernel = kernel.astype(x.dtype)
     if kd == kh == kw == 1 and stride == 1:
-        return jnp.einsum("bdhwc,co->bdhwo", x, kernel[0, 0, 0])
+        return einsum("bdhwc,co->bdhwo", x, kernel[0, 0, 0])
     if padding:
         x = jnp.pad(x, ((0, 0), (padding, padding), (0, 0), (0, 0), (0, 0)))
     d_out = (x.shape[1] - kd) // stride + 1
@@ -66,12 +78,13 @@ def conv_transpose2d(x, kernel, stride, padding=0, output_padding=0):
     if kh == kw == stride and padding == 0 and output_padding == 0:
         # Kernel == stride: every output pixel sees exactly one input pixel.
         b, h, w, _ = x.shape
-        y = jnp.einsum("bhwi,yxio->bhywxo", x, kernel)
+        y = einsum("bhwi,yxio->bhywxo", x, kernel)
         return y.reshape(b, h * kh, w * kw, o)
     pads = [(k - 1 - padding, k - 1 - padding + output_padding) for k in (kh, kw)]
     return lax.conv_transpose(
         x, jnp.swapaxes(kernel, -1, -2), (stride, stride), pads,
-        dimension_numbers=_DN2, transpose_kernel=True)
+        dimension_numbers=_DN2, transpose_kernel=True,
+        preferred_element_type=accumulation(x)).astype(x.dtype)
 
 
 # Per axis, a k4 s2 p1 transposed conv is two 2-tap convolutions (even/odd outputs);
@@ -157,10 +170,12 @@ def resize_bilinear_ac(x, out_h: int, out_w: int):
     h, w = x.shape[1:3]
     if (h, w) == (out_h, out_w):
         return x
-    mh = jnp.asarray(_linear_ac_matrix(out_h, h), x.dtype)
-    mw = jnp.asarray(_linear_ac_matrix(out_w, w), x.dtype)
+    dt = x.dtype
+    x = x.astype(jnp.float32)  # bfloat16 interpolation weights would keep 3 digits
+    mh = jnp.asarray(_linear_ac_matrix(out_h, h), jnp.float32)
+    mw = jnp.asarray(_linear_ac_matrix(out_w, w), jnp.float32)
     y = jnp.einsum("oh,bhwc->bowc", mh, x, precision=HIGHEST)
-    return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST)
+    return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST).astype(dt)
 
 
 def _cubic(t, a=-0.75):

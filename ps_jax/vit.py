@@ -40,9 +40,10 @@ class Attention(nn.Module):
         qkv = Linear(3 * c, name="qkv")(x).reshape(b, n, 3, self.num_heads, hd)
         q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]  # [B,N,heads,hd]
         q = q * (hd ** -0.5)  # DINOv2 scales q before q @ k^T
-        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k)
+        # bfloat16: the logits stay float32 into the softmax (no rounding in between)
+        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=ops.accumulation(q))
         attn = jax.nn.softmax(logits.astype(jnp.float32), axis=-1).astype(x.dtype)
-        out = jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, n, c)
+        out = ops.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, n, c)
         return Linear(c, name="proj")(out)
 
 
