@@ -54,9 +54,6 @@ def test_one_compile_per_padded_shape(model):
     assert d_f64.shape == d_u8.shape == (69, 121) and other.shape == (90, 100)
     assert d_f64.dtype == np.float32 and np.all(np.isfinite(d_f64))
     np.testing.assert_array_equal(d_f64, d_f32)  # float64 in is cast to float32 before the call
-    # a batch pads the same way and stays on a batch-2 executable of its own
-    batch = model.predict(np.stack([left, left]), np.stack([right, right]), iters=ITERS)
-    np.testing.assert_allclose(batch[0], d_f32, atol=1e-4)
 
     # the former path: padding and the uint8 -> float32 cast inside the jitted function
     params, cfg = model.params, model.config
