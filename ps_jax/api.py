@@ -11,8 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import convert
-from . import memory
+from . import compile_cache, convert, memory
 from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
@@ -31,16 +30,28 @@ def pad_amounts(h: int, w: int, multiple: int = 32):
     return (ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "iters", "tol"))
-def _predict(params, left, right, cfg: PromptStereoConfig, iters: int, tol=None):
-    h, w = left.shape[1:3]
-    (t, b), (l, r) = pad_amounts(h, w)
-    pad = ((0, 0), (t, b), (l, r), (0, 0))
-    left = jnp.pad(left.astype(jnp.float32), pad, mode="edge")
-    right = jnp.pad(right.astype(jnp.float32), pad, mode="edge")
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _predict(params, left, right, iters, tol, cfg: PromptStereoConfig):
+    """left/right `[B,H,W,3]` float32 RGB 0..255, H and W multiples of 32 (padded on
+    the host, so every raw size that pads to one shape shares this executable);
+    iters int32 and tol float32 are traced (a new count or tolerance does not
+    recompile; tol < 0 never stops early) -> (float32 disparity `[B,H,W]` of the
+    padded images, iterations used `[B]`)."""
     out = forward(params, cfg, left, right, iters, tol=tol)
-    used = out.get("iters_used", jnp.full((left.shape[0],), iters, jnp.int32))
-    return out["disp"][:, t:t + h, l:l + w].astype(jnp.float32), used
+    return out["disp"].astype(jnp.float32), out["iters_used"]
+
+
+def pad_images(x: np.ndarray, multiple: int = 32):
+    """`[B,H,W,3]` (any real dtype) -> (float32 `[B,H',W',3]` replicate-padded with
+    `pad_amounts`, the (row, column) slices that crop the result back to H x W).
+    Runs in numpy: padding inside the jitted function would key its cache on the
+    raw size, and casting here lets uint8 and float inputs share one executable."""
+    h, w = x.shape[1:3]
+    (t, b), (l, r) = pad_amounts(h, w, multiple)
+    x = np.asarray(x, dtype=np.float32)
+    if t or b or l or r:
+        x = np.pad(x, ((0, 0), (t, b), (l, r), (0, 0)), mode="edge")
+    return x, (slice(t, t + h), slice(l, l + w))
 
 
 class Model:
@@ -129,9 +140,12 @@ class Model:
         if tol is not None and not float(tol) >= 0:
             raise ValueError(f"tol must be a number >= 0 (full-res px), got {tol}")
         self.check_memory(left.shape[1], left.shape[2], left.shape[0], max_memory)
-        disp, used = _predict(self.params, left, right, cfg=self.config, iters=int(iters),
-                              tol=None if tol is None else float(tol))
-        disp, used = np.asarray(disp), np.asarray(used)
+        left, crop = pad_images(left)
+        right, _ = pad_images(right)
+        disp, used = _predict(self.params, left, right, np.int32(iters),
+                              np.float32(-1.0 if tol is None else tol), cfg=self.config)
+        disp = np.ascontiguousarray(np.asarray(disp)[:, crop[0], crop[1]])
+        used = np.asarray(used)
         if single:
             disp, used = disp[0], int(used[0])
         return disp if tol is None else (disp, used)
@@ -148,7 +162,7 @@ def _default_weights() -> Optional[Path]:
 
 
 def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: str = "float32",
-               seed: int = 0) -> Model:
+               seed: int = 0, compilation_cache: Optional[bool] = None) -> Model:
     """Load PromptStereo weights.
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
@@ -159,7 +173,11 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     preset: a preset name or a config object, for widths whose head count the
     shapes cannot tell. max_disp: the cost-volume range (192, or 576 for the
     '576' checkpoints); it is not stored in torch weights.
+    compilation_cache: jax's persistent compilation cache in the user cache folder
+    (see `ps_jax.compile_cache`); None follows `PS_JAX_COMPILATION_CACHE` (default
+    on), False leaves jax's configuration alone. A folder the user set wins.
     """
+    compile_cache.enable_compilation_cache(compilation_cache)
     trained = True
     if path is None:
         if max_disp is None:
