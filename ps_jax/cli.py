@@ -30,7 +30,9 @@ from typing import Sequence
 
 import numpy as np
 
+from . import colormap
 from . import datasets as ds_mod
+from . import geometry
 from . import io
 from . import metrics as metrics_mod
 from . import submission as sub_mod
@@ -251,6 +253,7 @@ class Pair:
     left: Path
     right: Path
     gt: Path | None = None
+    auto_gt: bool = False  # found beside the images (not named by --gt)
 
 
 def _list_images(folder: Path) -> list[Path]:
@@ -294,12 +297,22 @@ def _kitti_pairs(d: Path) -> list[Pair] | None:
                 if not rp.is_file():
                     raise CLIError("right image missing for left image " + lp.name, rp)
                 pairs.append(Pair(lp.stem, lp, rp))
+            # KITTI ground truth of the left view, where the tree has it
+            gt_dir = next((d / g for g in ("disp_occ_0", "disp_occ") if (d / g).is_dir()), None)
+            for pair in pairs if gt_dir is not None else ():
+                g = gt_dir / pair.left.name
+                if g.is_file():
+                    pair.gt, pair.auto_gt = g, True
             return pairs
     return None
 
 
 def _scene_pair(d: Path) -> Pair:
-    return Pair(d.name, d / "im0.png", _need_file(d / "im1.png", "right image im1.png"))
+    pair = Pair(d.name, d / "im0.png", _need_file(d / "im1.png", "right image im1.png"))
+    gt = d / "disp0GT.pfm"
+    if gt.is_file():
+        pair.gt, pair.auto_gt = gt, True
+    return pair
 
 
 def _unique_names(pairs: list[Pair]) -> None:
@@ -366,10 +379,33 @@ def _attach_gt(pairs: list[Pair], spec: str) -> None:
         files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
     if not files:
         raise CLIError("no ground-truth files (.pfm, .png, .npy) found", spec)
-    if len(files) != len(pairs):
-        raise CLIError(f"{len(files)} ground-truth files for {len(pairs)} pairs", spec)
-    for pair, f in zip(pairs, files):
-        pair.gt = f
+    by_key: dict[str, Path] = {}
+    for f in files:
+        for key in _gt_keys(f):
+            if key in by_key and by_key[key] != f:
+                raise CLIError(f"ground-truth files {by_key[key].name} and {f.name} both match the name {key!r}",
+                               spec)
+            by_key[key] = f
+    for pair in pairs:
+        keys = (pair.name, pair.left.stem, pair.left.parent.name)
+        match = next((by_key[k] for k in keys if k in by_key), None)
+        if match is None:
+            raise CLIError(f"no ground-truth file named after the pair {pair.name!r} (looked for "
+                           f"{pair.name}.pfm/.png/.npy)", spec)
+        pair.gt, pair.auto_gt = match, False
+
+
+_GT_SUFFIXES = ("_disp0GT", "_disp0", "_disp", "_gt", "_GT", "-gt")
+
+
+def _gt_keys(f: Path) -> list[str]:
+    """Names a ground-truth file can be matched by: its stem, the stem without a common
+    suffix such as ``_gt``, and its folder for Middlebury's ``<scene>/disp0GT.pfm``."""
+    keys = [f.stem]
+    keys += [f.stem[: -len(x)] for x in _GT_SUFFIXES if f.stem.endswith(x) and len(f.stem) > len(x)]
+    if f.stem in ("disp0GT", "disp0"):
+        keys.append(f.parent.name)
+    return keys
 
 
 def _read_pair(pair: Pair, max_pixels: int | None = io.MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
@@ -574,15 +610,21 @@ def planned_outputs(out: Path, name: str, formats: Sequence[str], color: str, wi
 def write_outputs(
     out: Path, name: str, disp: np.ndarray, formats: Sequence[str], color: str,
     gt: tuple[np.ndarray, np.ndarray] | None = None, threshold: float = 3.0, max_disp: float | None = None,
+    vmin: float | None = None, vmax: float | None = None, colorbar: bool = False,
 ) -> list[Path]:
-    """Write the requested files for one prediction ``disp [H, W]``; return their paths."""
+    """Write the requested files for one prediction ``disp [H, W]``; return their paths.
+
+    The colour range is ``vmin``/``vmax`` where given, else the ground truth's range
+    (with ``gt``) or the 1st-99th percentile of the prediction (colormap.color_range)."""
     paths = planned_outputs(out, name, formats, color, gt is not None)
     writers = {"pfm": io.write_pfm, "png16": io.write_kitti_png, "npy": io.write_npy}
     for f, p in zip(formats, paths):
         writers[f](p, disp)
     k = len(formats)
     if color != "none":
-        io.write_png(paths[k], io.colorize(disp, cmap=color))
+        lo, hi = colormap.color_range(disp, vmin, vmax, gt)
+        pic = io.colorize(disp, cmap=color, vmin=lo, vmax=hi)
+        io.write_png(paths[k], colormap.with_colorbar(pic, lo, hi, color) if colorbar else pic)
         k += 1
     if gt is not None:
         io.write_png(paths[k], io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
@@ -638,8 +680,98 @@ def _check_memory(model, sizes: dict, max_memory: int | None, skip_bad: bool) ->
 # subcommands
 
 
+def _depth_formats(args) -> list[str]:
+    text = args.depth_format
+    if text is None:
+        return ["npy"] if (args.depth or args.intrinsics) else []
+    fmts = [f.strip().lower() for f in text.split(",") if f.strip()]
+    for f in fmts:
+        if f not in geometry.DEPTH_FORMATS:
+            raise CLIError(f"unknown depth format {f!r}; use any of {', '.join(geometry.DEPTH_FORMATS)}")
+    return list(dict.fromkeys(fmts))
+
+
+def _calibrations(args, pairs: list[Pair], wanted: bool) -> dict[str, geometry.Calibration]:
+    """Calibration of every pair (by name): ``--intrinsics`` (+ ``--baseline``) for all, or the
+    Middlebury / KITTI file beside each left image. Refused before the model loads."""
+    if not wanted:
+        return {}
+    try:
+        if args.intrinsics:
+            c = geometry.parse_intrinsics(args.intrinsics).with_baseline(args.baseline)
+            if c.baseline is None:
+                raise CLIError("--intrinsics gives no baseline: add --baseline B (metres)", args.intrinsics)
+            return {pair.name: c for pair in pairs}
+        calibs = {}
+        for pair in pairs:
+            f = geometry.find_calibration(pair.left)
+            if f is None:
+                raise CLIError("depth and point clouds need a calibration: no calib.txt or KITTI calibration "
+                               "beside the images; give --intrinsics and --baseline", pair.left)
+            calibs[pair.name] = geometry.read_calibration(f).with_baseline(args.baseline)
+        return calibs
+    except geometry.CalibrationError as e:
+        raise CLIError(e.problem, e.path or None) from None
+
+
+def _extra_outputs(out: Path, name: str, args, depth_formats: Sequence[str], geo: bool, with_gt: bool) -> dict:
+    """Depth, point-cloud and picture files of one pair beyond :func:`planned_outputs`."""
+    names = {"npy": f"{name}_depth.npy", "pfm": f"{name}_depth.pfm", "png16": f"{name}_depth16.png"}
+    extra = {}
+    if geo:
+        extra.update({f"depth_{f}": out / names[f] for f in depth_formats})
+        if args.ply:
+            extra["ply"] = out / f"{name}.ply"
+    if with_gt and args.log_error:
+        extra["log_error"] = out / f"{name}_error_log.png"
+    if args.side_by_side:
+        extra["side"] = out / f"{name}_side.png"
+    return extra
+
+
+def _write_extras(extra: dict, disp, left, gt, calib, args, color: str, bar) -> int:
+    written = 0
+    if calib is not None:
+        depth = geometry.depth_from_disparity(disp, calib)
+        for key, path in extra.items():
+            if key.startswith("depth_"):
+                over = geometry.write_depth(path, depth, key[len("depth_"):])
+                written += 1
+                if over:
+                    bar.print(f"{PROG}: warning: {over} pixels beyond 65.535 m written as 0 (no depth) in {path}")
+        if "ply" in extra:
+            xyz, rgb = geometry.point_cloud(depth, left, calib, args.max_depth, args.ply_stride)
+            geometry.write_ply(extra["ply"], xyz, rgb)
+            written += 1
+    if "log_error" in extra:
+        io.write_png(extra["log_error"], colormap.kitti_error_map(disp, gt[0], gt[1]))
+        written += 1
+    if "side" in extra:
+        lo, hi = colormap.color_range(disp, args.vmin, args.vmax, gt)
+        panels = [left, io.colorize(disp, cmap=color if color != "none" else "jet", vmin=lo, vmax=hi)]
+        if gt is not None:
+            panels.append(colormap.kitti_error_map(disp, gt[0], gt[1]))
+        io.write_png(extra["side"], colormap.side_by_side(*panels))
+        written += 1
+    return written
+
+
+def _check_scale(scale: float | None) -> float | None:
+    if scale is None or scale == 1:
+        return None
+    if not (math.isfinite(scale) and 0 < scale <= 1):
+        raise CLIError(f"--scale must be in (0, 1], got {scale:g}")
+    return scale
+
+
 def cmd_infer(args) -> int:
     formats = _parse_formats(args.format)
+    depth_formats = _depth_formats(args)
+    scale = _check_scale(args.scale)
+    if args.ply_stride < 1:
+        raise CLIError("--ply-stride must be at least 1")
+    if args.max_depth is not None and not args.max_depth > 0:
+        raise CLIError("--max-depth must be positive")
     out = Path(args.out)
     max_pixels = _max_pixels(args)
     max_memory = parse_bytes(args.max_memory) if args.max_memory else None
@@ -648,11 +780,23 @@ def cmd_infer(args) -> int:
     pairs = resolve_pairs(args.inputs)
     if args.gt:
         _attach_gt(pairs, args.gt)
+    elif args.no_gt:
+        for pair in pairs:
+            pair.gt = None
+    geo = bool(depth_formats or args.ply)
+    calibs = _calibrations(args, pairs, geo)
     inputs = [p for pair in pairs for p in (pair.left, pair.right, pair.gt) if p is not None]
     patterns = [x for x in list(args.inputs) + ([args.gt] if args.gt else []) if glob.has_magic(x)]
-    planned = [o for pair in pairs for o in planned_outputs(out, pair.name, formats, args.color, pair.gt is not None)]
+    planned, extras = [], {}
+    for pair in pairs:
+        planned += planned_outputs(out, pair.name, formats, args.color, pair.gt is not None)
+        extras[pair.name] = _extra_outputs(out, pair.name, args, depth_formats, geo, pair.gt is not None)
+        planned += list(extras[pair.name].values())
     check_outputs(planned, inputs, patterns)
     check_writable(out)
+    for pair in pairs:
+        if pair.auto_gt:
+            print(f"{pair.name}: ground truth {pair.gt}", flush=True)
     # every input is read once before the (slow) model load so bad input fails fast
     skips = Skips(args.skip_bad)
     good, sizes = [], {}
@@ -664,7 +808,8 @@ def cmd_infer(args) -> int:
             skips.bad(pair.name, e, len(pairs))
             continue
         good.append(pair)
-        sizes.setdefault(left.shape[:2], (pair.name, pair.left))
+        run_shape = colormap.scaled_shape(*left.shape[:2], scale) if scale else left.shape[:2]
+        sizes.setdefault(run_shape, (pair.name, pair.left))
     if not good:
         raise CLIError(f"none of the {len(pairs)} pairs can be read")
     model = _load_model(args)
@@ -673,6 +818,9 @@ def cmd_infer(args) -> int:
     model_max = _max_disp(model)
     eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
     refused = _check_memory(model, sizes, max_memory, args.skip_bad)
+    if scale:
+        for line in _memory_lines(model, sizes, scale):
+            print(line, flush=True)
     runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
     bar = Progress(len(good), "infer")
     acc = metrics_mod.MetricAccumulator(args.threshold, eval_max)
@@ -681,9 +829,13 @@ def cmd_infer(args) -> int:
         for pair in good:
             try:
                 left, right, gt = _read_inputs(pair, max_pixels)
-                if left.shape[:2] in refused:
-                    raise CLIError(refused[left.shape[:2]], pair.left)
-                disp, _ = runner(left, right, pair.left)
+                run_l, run_r = left, right
+                if scale:
+                    shape = colormap.scaled_shape(*left.shape[:2], scale)
+                    run_l, run_r = colormap.resize_image(left, shape), colormap.resize_image(right, shape)
+                if run_l.shape[:2] in refused:
+                    raise CLIError(refused[run_l.shape[:2]], pair.left)
+                disp, _ = runner(run_l, run_r, pair.left)
             except BAD_INPUT as e:
                 skips.bad(pair.name, e, len(pairs))
                 continue
@@ -691,7 +843,11 @@ def cmd_infer(args) -> int:
                 bar.update(pair.name)
                 continue
             _warn_saturated(pair.name, disp, model_max, bar)
-            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, eval_max))
+            if scale:
+                disp = colormap.upsample_disparity(disp, left.shape[:2])
+            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, eval_max,
+                                         vmin=args.vmin, vmax=args.vmax, colorbar=args.colorbar))
+            n_files += _write_extras(extras[pair.name], disp, left, gt, calibs.get(pair.name), args, args.color, bar)
             n_pairs += 1
             if gt is not None:
                 r = acc.add(pair.name, disp, gt[0], gt[1])
@@ -703,13 +859,30 @@ def cmd_infer(args) -> int:
     finally:
         bar.clear()
     print(f"wrote {n_files} files for {n_pairs} of {len(pairs)} pair(s) to {out}")
-    if args.gt and n_pairs > 1:
+    if any(p.gt is not None for p in good) and n_pairs > 1:
         s = acc.summary()
         if s.images:
             print(f"mean over {s.images} image(s): EPE {s.epe:.3f} px, Bad-{args.threshold:g} {s.bad:.2f} %")
     for line in runner.report():
         print(line)
     return skips.exit_code()
+
+
+def _memory_lines(model, sizes: dict, scale: float) -> list[str]:
+    check = getattr(model, "check_memory", None)
+    if not callable(check):
+        return []
+    from .memory import format_bytes
+
+    lines = []
+    for (h, w) in sorted(sizes):
+        try:
+            need = check(h, w, 1, 1 << 62)  # the estimate only; the limit was checked before
+        except ValueError:
+            continue
+        if isinstance(need, (int, float)):
+            lines.append(f"running at {h} x {w} (--scale {scale:g}): memory estimate {format_bytes(need)}")
+    return lines
 
 
 def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1024,6 +1197,22 @@ def _safety_args(p: argparse.ArgumentParser) -> None:
                         f"{metrics_mod.PROTOCOL_MAX_DISP}, or the model's max_disp if larger)")
 
 
+def _picture_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("pictures")
+    g.add_argument("--vmin", type=float, default=None,
+                   help="disparity at the bottom of the colour map (default: the ground truth's minimum, else "
+                        "the prediction's 1st percentile)")
+    g.add_argument("--vmax", type=float, default=None,
+                   help="disparity at the top of the colour map (default: the ground truth's maximum, else the "
+                        "prediction's 99th percentile)")
+    g.add_argument("--colorbar", action="store_true", help="add a colour bar with its range to the colour picture")
+    g.add_argument("--side-by-side", action="store_true",
+                   help="also write NAME_side.png: left image | disparity | KITTI log-colour error (with ground truth)")
+    g.add_argument("--log-error", action="store_true",
+                   help="also write NAME_error_log.png, KITTI's log-colour error map (blue small, red: error > 3 px "
+                        "and > 5 %%), next to the binary NAME_error.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="PromptStereo stereo matching in JAX.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -1040,6 +1229,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=3.0, help="bad-pixel threshold for --gt (default 3)")
     p.add_argument("--no-retime", action="store_true",
                    help="do not rerun the first pair of each padded shape (its time then includes compilation)")
+    p.add_argument("--no-gt", action="store_true",
+                   help="ignore ground truth found beside the images (disp0GT.pfm, KITTI disp_occ_0/)")
+    _picture_args(p)
+    g = p.add_argument_group("depth and point clouds")
+    g.add_argument("--intrinsics", default=None, metavar="K",
+                   help="fx,fy,cx,cy, or a file with a 3x3 K matrix, a Middlebury calib.txt or a KITTI calibration "
+                        "(default with --depth/--ply: calib.txt or the KITTI calibration beside the images)")
+    g.add_argument("--baseline", type=float, default=None, metavar="B",
+                   help="stereo baseline in metres (depth comes in its unit); overrides the calibration file's")
+    g.add_argument("--depth", action="store_true",
+                   help="write depth = fx * B / disparity (implied by --intrinsics or --depth-format)")
+    g.add_argument("--depth-format", default=None, metavar="FMTS",
+                   help="comma list of npy, pfm (float32 metres, no depth: NaN / inf), png16 (uint16 millimetres, "
+                        "0 = no depth); default npy")
+    g.add_argument("--ply", action="store_true", help="write a coloured binary point cloud NAME.ply")
+    g.add_argument("--max-depth", type=float, default=None, metavar="M",
+                   help="leave points farther than this (metres) out of the point cloud")
+    g.add_argument("--ply-stride", type=int, default=1, metavar="N",
+                   help="keep every N-th pixel in each direction in the point cloud (default 1)")
+    p.add_argument("--scale", type=float, default=None, metavar="S",
+                   help="run at S times the resolution (0 < S <= 1) and upsample the disparity back, values "
+                        "times 1/S; prints the memory estimate at the scaled size")
     _safety_args(p)
     p.set_defaults(func=cmd_infer)
 
