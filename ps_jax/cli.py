@@ -35,6 +35,7 @@ from . import datasets as ds_mod
 from . import geometry
 from . import io
 from . import metrics as metrics_mod
+from . import provenance
 from . import submission as sub_mod
 
 PROG = "ps-jax"
@@ -967,7 +968,8 @@ def _parse_roots(values: Sequence[str], names: Sequence[str]) -> dict[str, Path]
     return roots
 
 
-_SUBMISSION_FOR = {"kitti": ("KITTI2012", "KITTI2015"), "middlebury": ("Middlebury",), "eth3d": ("ETH3D",)}
+_SUBMISSION_FOR = {"kitti": ("KITTI2012", "KITTI2015"),
+                   "middlebury": ("Middlebury", "MiddleburyF", "MiddleburyH", "MiddleburyQ"), "eth3d": ("ETH3D",)}
 
 
 def _finite_or_none(x):
@@ -978,9 +980,29 @@ def _fmt(x, nd: int) -> str:
     return "n/a" if x is None else f"{x:.{nd}f}"
 
 
+def _with_resolution(name: str, resolution: str | None) -> str:
+    """``Middlebury`` + ``--resolution Q`` -> ``MiddleburyQ``; other datasets have no resolution option."""
+    if resolution is None:
+        return name
+    base = name[:-1] if name in {f"Middlebury{r}" for r in ds_mod.MIDDEVAL3_RESOLUTIONS} else name
+    if base != "Middlebury":
+        raise CLIError(f"--resolution applies to the Middlebury (MiddEval3) dataset, not {name}")
+    return f"Middlebury{resolution}"
+
+
+def _default_checkpoint(args) -> str | None:
+    if args.checkpoint is not None:
+        return args.checkpoint
+    from . import api
+
+    p = api._default_weights()
+    return None if p is None else str(p)
+
+
 def cmd_eval(args) -> int:
     try:
-        names = [ds_mod.get_config(n.strip()).name for n in args.dataset.split(",") if n.strip()]
+        names = [_with_resolution(ds_mod.get_config(n.strip()).name, args.resolution)
+                 for n in args.dataset.split(",") if n.strip()]
     except ValueError as e:
         raise CLIError(str(e)) from None
     if not names:
@@ -1094,11 +1116,11 @@ def cmd_eval(args) -> int:
                 else:
                     _warn_saturated(f"{n}/{s.name}", disp, model_max, bar)
                 row = {"dataset": n, "name": s.name, "epe": None, "bad": None, "valid_pixels": None,
-                       "excluded": None, "seconds": seconds, "status": "ok" if finite else "nonfinite"}
+                       "excluded": None, "seconds": seconds, "status": "ok" if finite else "nonfinite", "d1": None}
                 if s.disp is not None:
                     # a non-finite prediction is scored as it is: infinite error inside the mask
                     r = acc.add(s.name, disp, s.disp, s.valid)
-                    row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded)
+                    row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded, d1=r.d1)
                     if r.excluded:
                         bar.print(f"{n}/{s.name}: no valid pixel, excluded from the mean")
                 rows.append(row)
@@ -1119,7 +1141,7 @@ def cmd_eval(args) -> int:
         times = runner.times[t_start:]
         if summ.images:
             # the original's log line, for side-by-side comparison
-            print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}")
+            print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}, {n}/D1: {summ.d1:.2f}")
         skipped_here = [x for x in skips.skipped if x["name"].startswith(n + "/")]
         results[n] = {
             "root": str(roots[n]),
@@ -1135,17 +1157,18 @@ def cmd_eval(args) -> int:
             "nonfinite": nonfinite,
             "epe": _finite_or_none(summ.epe),
             "bad": _finite_or_none(summ.bad),
+            "d1": _finite_or_none(summ.d1),
             "seconds_per_image": float(np.mean(times)) if times else None,
             "compile_seconds": {f"{h}x{w}": s for (h, w), s in list(runner.compile_s.items())[n_compile:]},
         }
     # markdown table
     print()
-    print("| Dataset | Mask | Images | Excluded | Skipped | EPE (px) | Bad (%) | Threshold (px) | s/image |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| Dataset | Mask | Images | Excluded | Skipped | EPE (px) | Bad (%) | Threshold (px) | D1 (%) | s/image |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n, r in results.items():
         print(f"| {n} | {r['mask'] or 'n/a'} | {r['scored_images']}/{r['images']} | {len(r['excluded'])} | "
               f"{len(r['skipped'])} | {_fmt(r['epe'], 3)} | {_fmt(r['bad'], 2)} | {r['threshold']:g} | "
-              f"{_fmt(r['seconds_per_image'], 3)} |")
+              f"{_fmt(r['d1'], 2)} | {_fmt(r['seconds_per_image'], 3)} |")
     print()
     for line in runner.report():
         print(line)
@@ -1154,12 +1177,13 @@ def cmd_eval(args) -> int:
             "model": {"name": getattr(model, "name", None), "checkpoint": args.checkpoint,
                       "trained": getattr(model, "trained", None), "dtype": args.dtype, "max_disp": model_max},
             "iters": args.iters,
+            "provenance": provenance.record(model, _default_checkpoint(args)),
             "complete": not (skips.skipped or skips.nonfinite),
             "datasets": results,
         }
         io.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
         buf = _stdio.StringIO()
-        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status"]
+        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status", "d1"]
         w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for row in rows:
@@ -1263,7 +1287,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate on benchmark datasets (original protocol)",
                        description="Datasets: " + ", ".join(ds_mod.EVAL_CONFIGS))
     _model_args(p)
-    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS))
+    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS)
+                   + " (Middlebury is MiddEval3 at H; MiddleburyF/H/Q pick the resolution)")
+    p.add_argument("--resolution", choices=ds_mod.MIDDEVAL3_RESOLUTIONS, default=None,
+                   help="MiddEval3 resolution for --dataset Middlebury: F (full), H (half, default) or Q (quarter)")
     p.add_argument("--root", action="append", required=True,
                    help="dataset root; repeat as NAME=PATH for different datasets")
     p.add_argument("--mask", choices=("all", "noc"), default=None, help="override the default mask")

@@ -252,7 +252,7 @@ def middlebury(
     root = Path(root)
     _check_mask_choice(mask)
     if year == "MiddEval3":
-        if resolution not in ("F", "H", "Q"):
+        if resolution not in MIDDEVAL3_RESOLUTIONS:
             raise ValueError(f"MiddEval3 resolution must be F, H or Q, got {resolution!r}")
         base, gt_name = f"MiddEval3/{split}{resolution}", "disp0GT.pfm"
         has_gt = split == "training"
@@ -306,6 +306,7 @@ def eth3d(root: str | os.PathLike, split: str = "training", mask: str = "noc") -
     return StereoDataset("ETH3D", root, entries, reader)
 
 
+MIDDEVAL3_RESOLUTIONS = ("F", "H", "Q")  # full, half, quarter
 DRIVINGSTEREO_WEATHERS = ("cloudy", "foggy", "rainy", "sunny")
 
 
@@ -405,6 +406,13 @@ EVAL_CONFIGS: dict[str, EvalConfig] = {
             "Middlebury", middlebury, {"year": "MiddEval3", "resolution": "H"}, 2.0, "noc",
             "Middlebury root holding MiddEval3/",
         ),
+        *[
+            EvalConfig(
+                f"Middlebury{r}", middlebury, {"year": "MiddEval3", "resolution": r}, 2.0, "noc",
+                f"Middlebury root holding MiddEval3/ (training{r}/)",
+            )
+            for r in MIDDEVAL3_RESOLUTIONS
+        ],
         EvalConfig("Middlebury2021", middlebury, {"year": "2021"}, 2.0, "noc", "Middlebury root holding 2021/"),
         EvalConfig("ETH3D", eth3d, {}, 1.0, "noc", "ETH3D root holding two_view_training/"),
         *[

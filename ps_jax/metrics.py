@@ -5,6 +5,9 @@ Per image: mask ``(valid >= 0.5) & (gt < max_disp)``, ``epe = |pred - gt|``,
 ``Bad_img = 100 * mean(bad[mask])``. Across images: the plain mean of the
 per-image values (not pooled over pixels). An image with no valid pixel is
 reported and left out of the means.
+
+``d1`` is KITTI's official outlier rate over the same mask: ``100 * mean(epe > 3 and
+epe > 0.05 * |gt|)``, reported beside the original's Bad.
 """
 
 from __future__ import annotations
@@ -15,10 +18,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 __all__ = ["ImageResult", "Summary", "eval_mask", "image_metrics", "MetricAccumulator", "PROTOCOL_MAX_DISP",
-           "protocol_max_disp", "saturated_fraction", "SATURATION_WARN"]
+           "protocol_max_disp", "saturated_fraction", "SATURATION_WARN", "D1_ABS", "D1_REL", "d1_outliers"]
 
 #: The original evaluation's mask limit (its ``gwc_max_disp``): GT at or above is left out.
 PROTOCOL_MAX_DISP = 192
+#: KITTI's D1 outlier: error above 3 px and above 5 % of the ground truth.
+D1_ABS = 3.0
+D1_REL = 0.05
 #: Share of pixels within 1 px of the model's range above which a prediction is suspect.
 SATURATION_WARN = 0.01
 
@@ -45,16 +51,23 @@ def saturated_fraction(pred: np.ndarray, max_disp: float, margin: float = 1.0) -
 
 @dataclass(frozen=True)
 class ImageResult:
-    """Metrics of one image; ``epe``/``bad`` are None when ``valid_pixels == 0``."""
+    """Metrics of one image; ``epe``/``bad``/``d1`` are None when ``valid_pixels == 0``."""
 
     name: str
     epe: float | None
     bad: float | None
     valid_pixels: int
+    d1: float | None = None
 
     @property
     def excluded(self) -> bool:
         return self.valid_pixels == 0
+
+
+def d1_outliers(err: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``bool``: KITTI's D1 outliers, ``err > 3`` and ``err > 0.05 * |gt|`` (NaN error counts)."""
+    e = np.where(np.isnan(err), np.inf, err)
+    return (e > D1_ABS) & (e > D1_REL * np.abs(gt))
 
 
 def eval_mask(gt: np.ndarray, valid: np.ndarray, max_disp: float | None = None) -> np.ndarray:
@@ -99,7 +112,8 @@ def image_metrics(
     e = np.where(np.isnan(e), np.inf, e)
     epe = float(e.mean())
     bad = 100.0 * float((e > threshold).mean())
-    return ImageResult(name, epe, bad, n)
+    d1 = 100.0 * float(d1_outliers(e, g[m]).mean())
+    return ImageResult(name, epe, bad, n, d1)
 
 
 @dataclass(frozen=True)
@@ -112,6 +126,7 @@ class Summary:
     excluded: list[str]
     threshold: float
     max_disp: float | None
+    d1: float | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -154,4 +169,5 @@ class MetricAccumulator:
             return Summary(None, None, 0, self.excluded, self.threshold, self.max_disp)
         epe = math.fsum(r.epe for r in used) / len(used)
         bad = math.fsum(r.bad for r in used) / len(used)
-        return Summary(epe, bad, len(used), self.excluded, self.threshold, self.max_disp)
+        d1 = math.fsum(r.d1 for r in used) / len(used)
+        return Summary(epe, bad, len(used), self.excluded, self.threshold, self.max_disp, d1)

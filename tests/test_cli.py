@@ -357,7 +357,8 @@ def test_eval_table_json_csv_and_outputs(tmp_path, capsys, fake):
     assert rc == 0, err
     # frame 0: 300 px error 1, 150 px error 4 -> EPE 2.0, Bad-3 = 150/450
     epe, bad = (300 * 1 + 150 * 4) / 450, 100 * 150 / 450
-    assert f"| KITTI2015 | all | 1/2 | 1 | 0 | {epe:.3f} | {bad:.2f} | 3 |" in stdout
+    # D1: error > 3 px and > 5 % of gt; gt is small here, so D1 = Bad-3
+    assert f"| KITTI2015 | all | 1/2 | 1 | 0 | {epe:.3f} | {bad:.2f} | 3 | {bad:.2f} |" in stdout
     summary = json.loads((out / "summary.json").read_text())
     r = summary["datasets"]["KITTI2015"]
     assert r["epe"] == pytest.approx(epe) and r["bad"] == pytest.approx(bad)

@@ -356,3 +356,75 @@ def test_scale_runs_smaller_and_rescales_values(tmp_path, capsys, model):
     assert d.min() == pytest.approx(8.0) and d.max() == pytest.approx(2 * (4 + 0.5 * 31))
     rc, _, err = _run(capsys, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out", out, "--scale", 2)
     assert rc == 2 and "--scale must be in (0, 1]" in err
+
+
+# ---------------------------------------------------------------- eval: resolutions, D1, provenance
+
+
+def _middeval3(root, res, scenes=("Piano", "Vintage"), h=20, w=30):
+    for i, s in enumerate(scenes):
+        d = root / "MiddEval3" / f"training{res}" / s
+        _img(d / "im0.png", h, w, seed=i)
+        _img(d / "im1.png", h, w, seed=i + 5)
+        gt = np.full((h, w), 40.0, np.float32)
+        gt[:, :10] = 100.0  # |10 - 100| = 90: > 3 px and > 5 %; |10 - 40| = 30 too; rows 0..4 exact
+        gt[:5] = 10.0
+        io.write_pfm(d / "disp0GT.pfm", gt)
+        cv2.imwrite(str(d / "mask0nocc.png"), np.full((h, w), 255, np.uint8))
+
+
+def test_eval_every_middlebury_resolution_d1_and_provenance(tmp_path, capsys, model):
+    import hashlib
+    import json
+
+    model.offset = 10.0
+    _middeval3(tmp_path, "Q")
+    _middeval3(tmp_path, "F", scenes=("Piano",), h=40, w=60)
+    ckpt = tmp_path / "weights.bin"
+    ckpt.write_bytes(b"not really weights")
+    out = tmp_path / "out"
+    rc, stdout, err = _run(capsys, "eval", "--dataset", "MiddleburyQ", "--root", tmp_path, "--out", out,
+                           "--checkpoint", ckpt)
+    assert rc == 0, err
+    bad = 100 * 15 / 20  # rows 5..19 of every column are wrong by 30 or 90 px
+    assert f"| MiddleburyQ | noc | 2/2 | 0 | 0 | " in stdout and f"| 2 | {bad:.2f} |" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    r = summary["datasets"]["MiddleburyQ"]
+    assert r["d1"] == pytest.approx(bad) and r["bad"] == pytest.approx(bad) and r["images"] == 2
+    prov = summary["provenance"]
+    assert prov["checkpoint_sha256"] == hashlib.sha256(b"not really weights").hexdigest()
+    assert prov["versions"]["ps_jax"] == ps_jax.__version__ and prov["versions"]["jax"] and prov["versions"]["jaxlib"]
+    assert prov["device"] and prov["config"] == {"max_disp": 192}
+    rows = (out / "per_image.csv").read_text().splitlines()
+    assert rows[0].endswith(",d1") and rows[1].endswith(f",{bad}")
+    # --resolution picks the MiddEval3 folder; only Middlebury has it
+    rc, stdout, err = _run(capsys, "eval", "--dataset", "Middlebury", "--resolution", "F", "--root", tmp_path)
+    assert rc == 0, err
+    assert "| MiddleburyF | noc | 1/1 |" in stdout and model.shapes[-1] == (40, 60, 3)
+    rc, _, err = _run(capsys, "eval", "--dataset", "KITTI2015", "--resolution", "F", "--root", tmp_path)
+    assert rc == 2 and "--resolution applies to the Middlebury" in err
+
+
+def test_metrics_d1_beside_bad():
+    from ps_jax import metrics
+
+    gt = np.array([[10.0, 10.0, 100.0, 100.0, 50.0]])
+    pred = gt + np.array([[3.5, 2.0, 4.0, 6.0, np.nan]])
+    r = metrics.image_metrics(pred, gt, np.ones_like(gt), threshold=3.0)
+    # Bad-3: 3.5, 4, 6, nan -> 80 %; D1 also needs > 5 % of gt: 3.5 (>0.5), 6 (>5), nan -> 60 %
+    assert r.bad == pytest.approx(80.0) and r.d1 == pytest.approx(60.0)
+
+
+def test_checkpoint_folder_hash(tmp_path):
+    from ps_jax import provenance
+
+    (tmp_path / "ck" / "sub").mkdir(parents=True)
+    (tmp_path / "ck" / "a").write_bytes(b"1")
+    (tmp_path / "ck" / "sub" / "b").write_bytes(b"2")
+    h = provenance.checkpoint_sha256(tmp_path / "ck")
+    assert len(h) == 64 and h == provenance.checkpoint_sha256(tmp_path / "ck")
+    (tmp_path / "ck" / "sub" / "b").write_bytes(b"3")
+    assert provenance.checkpoint_sha256(tmp_path / "ck") != h
+    (tmp_path / "ck" / "sub" / "b").write_bytes(b"2")
+    (tmp_path / "ck" / "sub" / "b").rename(tmp_path / "ck" / "sub" / "c")
+    assert provenance.checkpoint_sha256(tmp_path / "ck") != h

@@ -293,7 +293,8 @@ def test_size_mismatches(tmp_path):
 def test_registry_defaults():
     expect = {
         "KITTI2012": ("all", 3.0), "KITTI2015": ("all", 3.0),
-        "Middlebury": ("noc", 2.0), "Middlebury2021": ("noc", 2.0), "ETH3D": ("noc", 1.0),
+        "Middlebury": ("noc", 2.0), "MiddleburyF": ("noc", 2.0), "MiddleburyH": ("noc", 2.0),
+        "MiddleburyQ": ("noc", 2.0), "Middlebury2021": ("noc", 2.0), "ETH3D": ("noc", 1.0),
         "DrivingStereoCloudy": (None, 3.0), "DrivingStereoFoggy": (None, 3.0),
         "DrivingStereoRainy": (None, 3.0), "DrivingStereoSunny": (None, 3.0),
         "BoosterQ": (None, 2.0),
@@ -301,6 +302,8 @@ def test_registry_defaults():
     assert {k: (c.mask, c.threshold) for k, c in D.EVAL_CONFIGS.items()} == expect
     assert D.get_config("kitti2015").name == "KITTI2015"
     assert D.EVAL_CONFIGS["Middlebury"].kwargs == {"year": "MiddEval3", "resolution": "H"}
+    for r in "FHQ":
+        assert D.EVAL_CONFIGS[f"Middlebury{r}"].kwargs == {"year": "MiddEval3", "resolution": r}
     assert all(c.kwargs.get("resolution") == "H" for k, c in D.EVAL_CONFIGS.items() if k.startswith("Driving"))
     with pytest.raises(ValueError, match="unknown dataset"):
         D.get_config("Sintel")
