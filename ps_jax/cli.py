@@ -86,16 +86,22 @@ class Progress:
         Number of steps; no bar for a single step.
     """
 
-    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None, width: int = 28):
+    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None, width: int = 28,
+                 lines: bool | None = None):
         self.total = total
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         if enabled is None:
             enabled = total > 1 and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.enabled = enabled
+        if lines is None:
+            # a log file gets one line per step instead of a bar it cannot show
+            lines = total > 1 and not (hasattr(sys.stdout, "isatty") and sys.stdout.isatty())
+        self.lines = lines
         self.width = width
         self.done = 0
         self.start = time.perf_counter()
+        self.excluded = 0.0
         self._drawn = False
 
     def _draw(self, note: str = "") -> None:
@@ -103,16 +109,22 @@ class Progress:
             return
         frac = self.done / max(self.total, 1)
         fill = int(round(frac * self.width))
-        elapsed = time.perf_counter() - self.start
-        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        # compile time is a one-off: the remaining steps will not pay it again
+        elapsed = time.perf_counter() - self.start - self.excluded
+        eta = max(elapsed, 0.0) / self.done * (self.total - self.done) if self.done else float("nan")
         eta_s = f"eta {eta:5.0f}s" if math.isfinite(eta) else "eta    ?"
         line = f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {eta_s} {note}"
         self.stream.write("\r" + line[:150] + "\033[K")
         self.stream.flush()
         self._drawn = True
 
-    def update(self, note: str = "") -> None:
+    def update(self, note: str = "", exclude_s: float = 0.0) -> None:
+        """One step done; ``exclude_s`` seconds of it (compiling) are left out of the ETA."""
         self.done += 1
+        self.excluded += exclude_s
+        if self.lines:
+            self.print(f"{self.label} {self.done}/{self.total} {note} "
+                       f"({time.perf_counter() - self.start:.1f} s elapsed)".replace("  ", " "))
         self._draw(note)
 
     def clear(self) -> None:
@@ -138,10 +150,11 @@ class Runner:
     is run once more so that every pair also gets a steady-state time.
     """
 
-    def __init__(self, model, iters: int, retime: bool = True, **predict_options):
+    def __init__(self, model, iters: int, retime: bool = True, log=None, **predict_options):
         self.model = model
         self.iters = iters
         self.retime = retime
+        self.log = log  # called with a line when a new shape compiles (None: quiet)
         # only options that were set are passed, so any object with predict(l, r, iters) works
         self.options = {k: v for k, v in predict_options.items() if v is not None}
         self.compile_s: dict[tuple[int, int], float] = {}
@@ -168,11 +181,16 @@ class Runner:
     def __call__(self, left: np.ndarray, right: np.ndarray, path=None) -> tuple[np.ndarray, float]:
         """Return ``(disp [H, W], seconds)``; without ``retime`` a first call's seconds include compiling."""
         key = self.padded_shape(*left.shape[:2])
+        first = key not in self.compile_s
+        if first and self.log is not None:
+            self.log(f"compiling for {key[0]} x {key[1]} (padded) ...")
         disp, dt = self._predict(left, right, path)
-        if key in self.compile_s:
+        if not first:
             self.times.append(dt)
             return disp, dt
         self.compile_s[key] = dt
+        if self.log is not None:
+            self.log(f"compiled and ran the first pair at {key[0]} x {key[1]} in {dt:.1f} s")
         if not self.retime:
             return disp, dt
         disp, dt = self._predict(left, right, path)
@@ -213,6 +231,8 @@ def _load_model(args) -> object:
     if not callable(load):
         raise CLIError("the installed ps_jax has no load_model()")
     where = ckpt if ckpt is not None else "package default weights"
+    print(f"loading {where} ...", flush=True)
+    t0 = time.perf_counter()
     try:
         model = load(
             path=ckpt,
@@ -227,6 +247,7 @@ def _load_model(args) -> object:
     except Exception as e:
         # any loader failure (bad format, missing or mis-shaped keys) is a bad-input error
         raise CLIError(f"cannot load checkpoint: {e}", where) from None
+    print(f"loaded in {time.perf_counter() - t0:.1f} s", flush=True)
     return model
 
 
@@ -822,8 +843,8 @@ def cmd_infer(args) -> int:
     if scale:
         for line in _memory_lines(model, sizes, scale):
             print(line, flush=True)
-    runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
     bar = Progress(len(good), "infer")
+    runner = Runner(model, args.iters, retime=not args.no_retime, log=bar.print, max_memory=max_memory)
     acc = metrics_mod.MetricAccumulator(args.threshold, eval_max)
     n_files = n_pairs = 0
     try:
@@ -836,12 +857,14 @@ def cmd_infer(args) -> int:
                     run_l, run_r = colormap.resize_image(left, shape), colormap.resize_image(right, shape)
                 if run_l.shape[:2] in refused:
                     raise CLIError(refused[run_l.shape[:2]], pair.left)
+                compiled = sum(runner.compile_s.values())
                 disp, _ = runner(run_l, run_r, pair.left)
+                compiled = sum(runner.compile_s.values()) - compiled
             except BAD_INPUT as e:
                 skips.bad(pair.name, e, len(pairs))
                 continue
             if not skips.check_finite(pair.name, disp, pair.left):
-                bar.update(pair.name)
+                bar.update(pair.name, compiled)
                 continue
             _warn_saturated(pair.name, disp, model_max, bar)
             if scale:
@@ -856,7 +879,7 @@ def cmd_infer(args) -> int:
                     bar.print(f"{pair.name}: no valid ground-truth pixel")
                 else:
                     bar.print(f"{pair.name}: EPE {r.epe:.3f} px, Bad-{args.threshold:g} {r.bad:.2f} %")
-            bar.update(pair.name)
+            bar.update(pair.name, compiled)
     finally:
         bar.clear()
     print(f"wrote {n_files} files for {n_pairs} of {len(pairs)} pair(s) to {out}")
@@ -923,7 +946,8 @@ def cmd_demo(args) -> int:
         print(line, flush=True)
     model_max = _max_disp(model)
     max_disp = metrics_mod.protocol_max_disp(model_max)
-    runner = Runner(model, args.iters)
+    # a second run only measures the steady-state time: done on request
+    runner = Runner(model, args.iters, retime=args.time, log=lambda line: print(line, flush=True))
     disp, _ = runner(left, right, "motorcycle")
     skips = Skips(False)
     if not skips.check_finite("motorcycle", disp, "motorcycle"):
@@ -931,10 +955,17 @@ def cmd_demo(args) -> int:
     _warn_saturated("motorcycle", disp, model_max, Progress(1))
     valid = np.isfinite(gt).astype(np.float32)
     threshold = 2.0
-    files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp)
+    files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp,
+                          vmin=args.vmin, vmax=args.vmax, colorbar=args.colorbar)
+    if args.side_by_side:
+        lo, hi = colormap.color_range(disp, args.vmin, args.vmax, (gt, valid))
+        side = out / "motorcycle_side.png"
+        io.write_png(side, colormap.side_by_side(left, io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi),
+                                                 colormap.kitti_error_map(disp, gt, valid)))
+        files.append(side)
     r = metrics_mod.image_metrics(disp, gt, valid, threshold, max_disp, name="motorcycle")
     h, w = left.shape[:2]
-    print(f"Motorcycle (Middlebury 2014, {w}x{h}, from scikit-image): "
+    print(f"Motorcycle (Middlebury 2014, {h} x {w}, from scikit-image): "
           f"{r.valid_pixels} valid GT pixels below max_disp {max_disp}")
     if r.excluded:
         print("EPE: n/a, Bad-2: n/a (no valid pixel)")
@@ -1100,13 +1131,16 @@ def cmd_eval(args) -> int:
         t_start = len(runner.times)
         nonfinite = []
         bar = Progress(len(keep), n)
+        runner.log = bar.print
         try:
             for i in keep:
                 try:
                     s = dataset[i]
                     if s.left.shape[:2] in refused:
                         raise CLIError(refused[s.left.shape[:2]], entries[i].left)
+                    compiled = sum(runner.compile_s.values())
                     disp, seconds = runner(s.left, s.right, entries[i].left)
+                    compiled = sum(runner.compile_s.values()) - compiled
                 except BAD_INPUT as err:
                     skips.bad(f"{n}/{entries[i].name}", err, total)
                     continue
@@ -1134,7 +1168,7 @@ def cmd_eval(args) -> int:
                                      io.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))
                     if writer is not None:
                         writer.add(s.name, disp, seconds)
-                bar.update(s.name)
+                bar.update(s.name, compiled)
         finally:
             bar.clear()
         summ = acc.summary()
@@ -1197,10 +1231,23 @@ def cmd_eval(args) -> int:
 # parser and entry point
 
 
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _preset_names() -> list[str]:
+    from .config import PRESETS
+
+    return sorted(PRESETS)
+
+
 def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--checkpoint", required=required, default=None,
                    help="weights (.safetensors or converted folder); default: the package weights")
-    p.add_argument("--preset", default=None, help="model preset when the checkpoint does not imply one")
+    p.add_argument("--preset", default=None, choices=_preset_names(),
+                   help="model preset when the checkpoint does not imply one")
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
@@ -1221,7 +1268,7 @@ def _safety_args(p: argparse.ArgumentParser) -> None:
                         f"{metrics_mod.PROTOCOL_MAX_DISP}, or the model's max_disp if larger)")
 
 
-def _picture_args(p: argparse.ArgumentParser) -> None:
+def _picture_args(p: argparse.ArgumentParser, log_error: bool = True) -> None:
     g = p.add_argument_group("pictures")
     g.add_argument("--vmin", type=float, default=None,
                    help="disparity at the bottom of the colour map (default: the ground truth's minimum, else "
@@ -1232,6 +1279,8 @@ def _picture_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--colorbar", action="store_true", help="add a colour bar with its range to the colour picture")
     g.add_argument("--side-by-side", action="store_true",
                    help="also write NAME_side.png: left image | disparity | KITTI log-colour error (with ground truth)")
+    if not log_error:
+        return
     g.add_argument("--log-error", action="store_true",
                    help="also write NAME_error_log.png, KITTI's log-colour error map (blue small, red: error > 3 px "
                         "and > 5 %%), next to the binary NAME_error.png")
@@ -1239,12 +1288,15 @@ def _picture_args(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="PromptStereo stereo matching in JAX.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("infer", help="predict disparity for stereo pairs",
                        description="Predict disparity for LEFT RIGHT files, two folders/globs, or one folder of "
                                    "im0.png/im1.png scenes or a KITTI folder (image_2/image_3).")
-    p.add_argument("inputs", nargs="+", metavar="INPUT")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="LEFT RIGHT image files, two folders or globs, or one folder (scenes or KITTI)")
     _model_args(p)
     p.add_argument("--out", default="ps_jax_output", help="output folder (default ps_jax_output)")
     p.add_argument("--format", default="pfm,png16", help="comma list of pfm, png16, npy, or none (default pfm,png16)")
@@ -1281,7 +1333,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run on the Middlebury Motorcycle pair shipped with scikit-image")
     _model_args(p)
     p.add_argument("--out", default="ps_jax_demo", help="output folder (default ps_jax_demo)")
-    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet", help="colour map of the picture (default jet)")
+    p.add_argument("--time", action="store_true",
+                   help="run the pair a second time to report the steady-state time without compilation")
+    _picture_args(p, log_error=False)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("eval", help="evaluate on benchmark datasets (original protocol)",
@@ -1300,7 +1355,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for summary.json, per_image.csv and saved pictures")
     p.add_argument("--save-pred", action="store_true", help="save predictions as PFM")
     p.add_argument("--save-color", action="store_true", help="save colour pictures")
-    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet", help="colour map of --save-color (default jet)")
     p.add_argument("--save-errormap", action="store_true", help="save bad-pixel pictures")
     p.add_argument("--submission", choices=sub_mod.SUBMISSION_KINDS, default=None,
                    help="also write benchmark submission files")

@@ -1,6 +1,8 @@
 """Depth, point clouds, calibration files, pictures and --scale: through the command line
 with stand-in models (files written, read back, values checked) and the library pieces."""
 
+import io as stdio
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -428,3 +430,66 @@ def test_checkpoint_folder_hash(tmp_path):
     (tmp_path / "ck" / "sub" / "b").write_bytes(b"2")
     (tmp_path / "ck" / "sub" / "b").rename(tmp_path / "ck" / "sub" / "c")
     assert provenance.checkpoint_sha256(tmp_path / "ck") != h
+
+
+# ---------------------------------------------------------------- command line
+
+
+def test_version_help_texts_and_preset_choices(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"ps-jax {ps_jax.__version__}"
+    parser = cli.build_parser()
+    subs = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    missing = []
+    for name, sub in [("ps-jax", parser)] + list(subs.choices.items()):
+        for a in sub._actions:
+            if a.__class__.__name__ in ("_HelpAction", "_SubParsersAction"):
+                continue
+            if not a.help:
+                missing.append(f"{name} {a.dest}")
+    assert missing == []
+    preset = next(a for a in subs.choices["infer"]._actions if a.dest == "preset")
+    assert set(preset.choices) == set(ps_jax.PRESETS) and "tiny" in preset.choices
+    rc, _, err = _run(capsys, "infer", "a", "b", "--preset", "huge")
+    assert rc == 2 and "invalid choice: 'huge'" in err and "tiny" in err
+
+
+def test_demo_runs_once_unless_timing_is_asked(tmp_path, capsys, model, monkeypatch):
+    rng = np.random.default_rng(0)
+    left = rng.integers(2, 256, (20, 30, 3), dtype=np.uint8)
+    gt = np.full((20, 30), 5.0, np.float32)
+    monkeypatch.setattr(cli, "load_motorcycle", lambda: (left, left.copy(), gt))
+    rc, stdout, err = _run(capsys, "demo", "--out", tmp_path / "d")
+    assert rc == 0, err
+    assert len(model.shapes) == 1
+    assert "Motorcycle (Middlebury 2014, 20 x 30, from scikit-image)" in stdout
+    assert "loading package default weights ..." in stdout and re.search(r"loaded in \d+\.\d s", stdout)
+    assert "compiling for 32 x 32 (padded) ..." in stdout
+    assert re.search(r"compiled and ran the first pair at 32 x 32 in \d+\.\d s", stdout)
+    rc, stdout, _ = _run(capsys, "demo", "--out", tmp_path / "d2", "--time", "--side-by-side")
+    assert rc == 0 and len(model.shapes) == 3
+    assert re.search(r"time per pair, excluding compile: \d+\.\d+ s \(mean of 1", stdout)
+    assert io.read_image(tmp_path / "d2" / "motorcycle_side.png").shape == (20, 98, 3)
+
+
+def test_per_pair_lines_in_logs_and_eta_without_compile(tmp_path, capsys, model):
+    for n in ("a", "b"):
+        _img(tmp_path / "L" / f"{n}.png")
+        _img(tmp_path / "R" / f"{n}.png", seed=1)
+    rc, stdout, err = _run(capsys, "infer", tmp_path / "L", tmp_path / "R", "--out", tmp_path / "o",
+                           "--format", "pfm", "--color", "none")
+    assert rc == 0, err
+    assert re.search(r"^infer 1/2 a \(\d+\.\d s elapsed\)$", stdout, re.M)
+    assert re.search(r"^infer 2/2 b \(\d+\.\d s elapsed\)$", stdout, re.M)
+
+    class Tty(stdio.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    bar = cli.Progress(3, "x", stream=s, lines=False)
+    bar.start -= 100.0  # 100 s so far, 98 of them compiling: 2 s for one step -> 4 s for the last two
+    bar.update("p", exclude_s=98.0)
+    eta = float(re.search(r"eta\s+(\d+)s", s.getvalue()).group(1))
+    assert 3 <= eta <= 5
