@@ -393,7 +393,7 @@ def resolve_pairs(inputs: Sequence[str]) -> list[Pair]:
 def _attach_gt(pairs: list[Pair], spec: str) -> None:
     p = Path(spec)
     if len(pairs) == 1 and not p.is_dir() and not glob.has_magic(spec):
-        pairs[0].gt = _need_file(p, "ground truth")
+        pairs[0].gt, pairs[0].auto_gt = _need_file(p, "ground truth"), False
         return
     if p.is_dir():
         files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (".pfm", ".png", ".npy"))
@@ -826,6 +826,11 @@ def cmd_infer(args) -> int:
         try:
             left, _, _ = _read_inputs(pair, max_pixels)
             _check_range(left, pair.left, args.strict_range)
+            if pair.name in calibs:
+                try:
+                    geometry.check_size(calibs[pair.name], left.shape[1])
+                except geometry.CalibrationError as e:
+                    raise CLIError(e.problem, e.path or pair.left) from None
         except BAD_INPUT as e:
             skips.bad(pair.name, e, len(pairs))
             continue
@@ -1162,7 +1167,9 @@ def cmd_eval(args) -> int:
                     if args.save_pred:
                         io.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
                     if args.save_color:
-                        io.write_png(out / n / "color" / f"{s.name}.png", io.colorize(disp, cmap=args.color))
+                        lo, hi = colormap.color_range(disp, gt=None if s.disp is None else (s.disp, s.valid))
+                        io.write_png(out / n / "color" / f"{s.name}.png",
+                                     io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi))
                     if args.save_errormap and s.disp is not None:
                         io.write_png(out / n / "errormap" / f"{s.name}.png",
                                      io.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))

@@ -28,6 +28,7 @@ __all__ = [
     "parse_middlebury_calib",
     "parse_kitti_calib",
     "find_calibration",
+    "check_size",
     "depth_from_disparity",
     "point_cloud",
     "write_ply",
@@ -65,6 +66,7 @@ class Calibration:
     baseline: float | None = None
     doffs: float = 0.0
     source: str = ""
+    width: int | None = None  # image width the file is for (Middlebury's width=), None: unknown
 
     def with_baseline(self, baseline: float | None) -> "Calibration":
         return self if baseline is None else replace(self, baseline=float(baseline))
@@ -118,7 +120,9 @@ def parse_middlebury_calib(text: str, path=None) -> Calibration:
     doffs = _floats(fields.get("doffs", "0"), "doffs", path)
     if len(b) != 1 or len(doffs) != 1:
         raise CalibrationError("baseline and doffs must be single numbers", path)
-    return _from_k(np.array(k).reshape(3, 3), path, baseline=b[0] / 1000.0, doffs=doffs[0])
+    width = _floats(fields["width"], "width", path) if "width" in fields else []
+    return _from_k(np.array(k).reshape(3, 3), path, baseline=b[0] / 1000.0, doffs=doffs[0],
+                   width=int(width[0]) if len(width) == 1 else None)
 
 
 def parse_kitti_calib(text: str, path=None) -> Calibration:
@@ -204,6 +208,13 @@ def find_calibration(left: Path) -> Path | None:
             if f.is_file():
                 return f
     return scene if scene.is_file() else None
+
+
+def check_size(calib: Calibration, width: int) -> None:
+    """Refuse a calibration made for another image width (the focal length would be wrong)."""
+    if calib.width is not None and calib.width != width:
+        raise CalibrationError(f"the calibration is for images {calib.width} px wide but the image is {width} px "
+                               "wide (resized images need a scaled calibration)", calib.source)
 
 
 def depth_from_disparity(disp: np.ndarray, calib: Calibration) -> np.ndarray:

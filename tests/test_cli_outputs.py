@@ -98,7 +98,7 @@ def _run(capsys, *argv):
 
 def test_middlebury_calib_txt():
     c = geometry.parse_middlebury_calib(MIDDLEBURY_CALIB)
-    assert (c.fx, c.fy, c.cx, c.cy) == (4161.221, 4161.221, 1445.577, 984.686)
+    assert (c.fx, c.fy, c.cx, c.cy, c.width) == (4161.221, 4161.221, 1445.577, 984.686, 2880)
     assert c.baseline == pytest.approx(0.176252) and c.doffs == 209.059
     # the dataset's formula, in mm: Z = baseline * f / (d + doffs)
     z = geometry.depth_from_disparity(np.array([[100.0, 0.0, -209.059, -300.0]]), c)
@@ -200,7 +200,7 @@ def test_middlebury_scene_calib_and_gt_beside_the_images(tmp_path, capsys, model
     scene = tmp_path / "Adirondack"
     _img(scene / "im0.png")
     _img(scene / "im1.png", seed=1)
-    (scene / "calib.txt").write_text(MIDDLEBURY_CALIB)
+    (scene / "calib.txt").write_text(MIDDLEBURY_CALIB.replace("width=2880", "width=30"))
     io.write_pfm(scene / "disp0GT.pfm", np.full((20, 30), 9.0, np.float32))
     model.offset = 10.0
     out = tmp_path / "out"
@@ -210,6 +210,12 @@ def test_middlebury_scene_calib_and_gt_beside_the_images(tmp_path, capsys, model
     assert "Adirondack: EPE 1.000 px, Bad-3 0.00 %" in stdout
     z = np.load(out / "Adirondack_depth.npy")
     np.testing.assert_allclose(z, 176.252 * 4161.221 / (10 + 209.059) / 1000, rtol=1e-6)
+    # a calib.txt for other image widths is refused before the model runs
+    (scene / "calib.txt").write_text(MIDDLEBURY_CALIB.replace("width=2880", "width=60"))
+    n = len(model.shapes)
+    rc, _, err = _run(capsys, "infer", scene, "--out", tmp_path / "o3", "--depth")
+    assert rc == 2 and "60 px wide but the image is 30 px wide" in err and len(model.shapes) == n
+    (scene / "calib.txt").write_text(MIDDLEBURY_CALIB.replace("width=2880", "width=30"))
     # --no-gt ignores it
     rc, stdout, _ = _run(capsys, "infer", scene, "--out", tmp_path / "o2", "--no-gt", "--format", "pfm")
     assert rc == 0 and "EPE" not in stdout and not (tmp_path / "o2" / "Adirondack_error.png").exists()

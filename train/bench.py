@@ -81,7 +81,8 @@ def measure(preset, size, batch, iters, remat, stop_disp_grad, dtype="float32", 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="tiny")
-    ap.add_argument("--size", type=int, nargs=2, default=(128, 256), metavar=("H", "W"))
+    ap.add_argument("--size", type=int, nargs=2, default=(128, 256), metavar=("H", "W"),
+                    help="input height and width (default 128 256)")
     ap.add_argument("--batch", type=int, default=4, help="per device")
     ap.add_argument("--iters", type=int, default=12)
     ap.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
