@@ -1253,8 +1253,8 @@ def _preset_names() -> list[str]:
 def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--checkpoint", required=required, default=None,
                    help="weights (.safetensors or converted folder); default: the package weights")
-    p.add_argument("--preset", default=None, choices=_preset_names(),
-                   help="model preset when the checkpoint does not imply one")
+    p.add_argument("--preset", default=None, choices=_preset_names(), metavar="NAME",
+                   help="model preset when the checkpoint does not imply one: " + ", ".join(_preset_names()))
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
