@@ -30,9 +30,12 @@ from typing import Sequence
 
 import numpy as np
 
+from . import colormap
 from . import datasets as ds_mod
+from . import geometry
 from . import io
 from . import metrics as metrics_mod
+from . import provenance
 from . import submission as sub_mod
 
 PROG = "ps-jax"
@@ -83,16 +86,22 @@ class Progress:
         Number of steps; no bar for a single step.
     """
 
-    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None, width: int = 28):
+    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None, width: int = 28,
+                 lines: bool | None = None):
         self.total = total
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         if enabled is None:
             enabled = total > 1 and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.enabled = enabled
+        if lines is None:
+            # a log file gets one line per step instead of a bar it cannot show
+            lines = total > 1 and not (hasattr(sys.stdout, "isatty") and sys.stdout.isatty())
+        self.lines = lines
         self.width = width
         self.done = 0
         self.start = time.perf_counter()
+        self.excluded = 0.0
         self._drawn = False
 
     def _draw(self, note: str = "") -> None:
@@ -100,16 +109,22 @@ class Progress:
             return
         frac = self.done / max(self.total, 1)
         fill = int(round(frac * self.width))
-        elapsed = time.perf_counter() - self.start
-        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        # compile time is a one-off: the remaining steps will not pay it again
+        elapsed = time.perf_counter() - self.start - self.excluded
+        eta = max(elapsed, 0.0) / self.done * (self.total - self.done) if self.done else float("nan")
         eta_s = f"eta {eta:5.0f}s" if math.isfinite(eta) else "eta    ?"
         line = f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {eta_s} {note}"
         self.stream.write("\r" + line[:150] + "\033[K")
         self.stream.flush()
         self._drawn = True
 
-    def update(self, note: str = "") -> None:
+    def update(self, note: str = "", exclude_s: float = 0.0) -> None:
+        """One step done; ``exclude_s`` seconds of it (compiling) are left out of the ETA."""
         self.done += 1
+        self.excluded += exclude_s
+        if self.lines:
+            self.print(f"{self.label} {self.done}/{self.total} {note} "
+                       f"({time.perf_counter() - self.start:.1f} s elapsed)".replace("  ", " "))
         self._draw(note)
 
     def clear(self) -> None:
@@ -135,10 +150,11 @@ class Runner:
     is run once more so that every pair also gets a steady-state time.
     """
 
-    def __init__(self, model, iters: int, retime: bool = True, **predict_options):
+    def __init__(self, model, iters: int, retime: bool = True, log=None, **predict_options):
         self.model = model
         self.iters = iters
         self.retime = retime
+        self.log = log  # called with a line when a new shape compiles (None: quiet)
         # only options that were set are passed, so any object with predict(l, r, iters) works
         self.options = {k: v for k, v in predict_options.items() if v is not None}
         self.compile_s: dict[tuple[int, int], float] = {}
@@ -165,11 +181,16 @@ class Runner:
     def __call__(self, left: np.ndarray, right: np.ndarray, path=None) -> tuple[np.ndarray, float]:
         """Return ``(disp [H, W], seconds)``; without ``retime`` a first call's seconds include compiling."""
         key = self.padded_shape(*left.shape[:2])
+        first = key not in self.compile_s
+        if first and self.log is not None:
+            self.log(f"compiling for {key[0]} x {key[1]} (padded) ...")
         disp, dt = self._predict(left, right, path)
-        if key in self.compile_s:
+        if not first:
             self.times.append(dt)
             return disp, dt
         self.compile_s[key] = dt
+        if self.log is not None:
+            self.log(f"compiled and ran the first pair at {key[0]} x {key[1]} in {dt:.1f} s")
         if not self.retime:
             return disp, dt
         disp, dt = self._predict(left, right, path)
@@ -212,6 +233,8 @@ def _load_model(args) -> object:
     where = ckpt if ckpt is not None else "package default weights"
     # load_model turns jax's persistent compilation cache on unless told not to
     extra = {"compilation_cache": False} if getattr(args, "no_compilation_cache", False) else {}
+    print(f"loading {where} ...", flush=True)
+    t0 = time.perf_counter()
     try:
         model = load(
             path=ckpt,
@@ -227,6 +250,7 @@ def _load_model(args) -> object:
     except Exception as e:
         # any loader failure (bad format, missing or mis-shaped keys) is a bad-input error
         raise CLIError(f"cannot load checkpoint: {e}", where) from None
+    print(f"loaded in {time.perf_counter() - t0:.1f} s", flush=True)
     return model
 
 
@@ -254,6 +278,7 @@ class Pair:
     left: Path
     right: Path
     gt: Path | None = None
+    auto_gt: bool = False  # found beside the images (not named by --gt)
 
 
 def _list_images(folder: Path) -> list[Path]:
@@ -297,12 +322,22 @@ def _kitti_pairs(d: Path) -> list[Pair] | None:
                 if not rp.is_file():
                     raise CLIError("right image missing for left image " + lp.name, rp)
                 pairs.append(Pair(lp.stem, lp, rp))
+            # KITTI ground truth of the left view, where the tree has it
+            gt_dir = next((d / g for g in ("disp_occ_0", "disp_occ") if (d / g).is_dir()), None)
+            for pair in pairs if gt_dir is not None else ():
+                g = gt_dir / pair.left.name
+                if g.is_file():
+                    pair.gt, pair.auto_gt = g, True
             return pairs
     return None
 
 
 def _scene_pair(d: Path) -> Pair:
-    return Pair(d.name, d / "im0.png", _need_file(d / "im1.png", "right image im1.png"))
+    pair = Pair(d.name, d / "im0.png", _need_file(d / "im1.png", "right image im1.png"))
+    gt = d / "disp0GT.pfm"
+    if gt.is_file():
+        pair.gt, pair.auto_gt = gt, True
+    return pair
 
 
 def _unique_names(pairs: list[Pair]) -> None:
@@ -361,7 +396,7 @@ def resolve_pairs(inputs: Sequence[str]) -> list[Pair]:
 def _attach_gt(pairs: list[Pair], spec: str) -> None:
     p = Path(spec)
     if len(pairs) == 1 and not p.is_dir() and not glob.has_magic(spec):
-        pairs[0].gt = _need_file(p, "ground truth")
+        pairs[0].gt, pairs[0].auto_gt = _need_file(p, "ground truth"), False
         return
     if p.is_dir():
         files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (".pfm", ".png", ".npy"))
@@ -369,10 +404,33 @@ def _attach_gt(pairs: list[Pair], spec: str) -> None:
         files = sorted(Path(f) for f in glob.glob(spec) if Path(f).is_file())
     if not files:
         raise CLIError("no ground-truth files (.pfm, .png, .npy) found", spec)
-    if len(files) != len(pairs):
-        raise CLIError(f"{len(files)} ground-truth files for {len(pairs)} pairs", spec)
-    for pair, f in zip(pairs, files):
-        pair.gt = f
+    by_key: dict[str, Path] = {}
+    for f in files:
+        for key in _gt_keys(f):
+            if key in by_key and by_key[key] != f:
+                raise CLIError(f"ground-truth files {by_key[key].name} and {f.name} both match the name {key!r}",
+                               spec)
+            by_key[key] = f
+    for pair in pairs:
+        keys = (pair.name, pair.left.stem, pair.left.parent.name)
+        match = next((by_key[k] for k in keys if k in by_key), None)
+        if match is None:
+            raise CLIError(f"no ground-truth file named after the pair {pair.name!r} (looked for "
+                           f"{pair.name}.pfm/.png/.npy)", spec)
+        pair.gt, pair.auto_gt = match, False
+
+
+_GT_SUFFIXES = ("_disp0GT", "_disp0", "_disp", "_gt", "_GT", "-gt")
+
+
+def _gt_keys(f: Path) -> list[str]:
+    """Names a ground-truth file can be matched by: its stem, the stem without a common
+    suffix such as ``_gt``, and its folder for Middlebury's ``<scene>/disp0GT.pfm``."""
+    keys = [f.stem]
+    keys += [f.stem[: -len(x)] for x in _GT_SUFFIXES if f.stem.endswith(x) and len(f.stem) > len(x)]
+    if f.stem in ("disp0GT", "disp0"):
+        keys.append(f.parent.name)
+    return keys
 
 
 def _read_pair(pair: Pair, max_pixels: int | None = io.MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
@@ -577,15 +635,21 @@ def planned_outputs(out: Path, name: str, formats: Sequence[str], color: str, wi
 def write_outputs(
     out: Path, name: str, disp: np.ndarray, formats: Sequence[str], color: str,
     gt: tuple[np.ndarray, np.ndarray] | None = None, threshold: float = 3.0, max_disp: float | None = None,
+    vmin: float | None = None, vmax: float | None = None, colorbar: bool = False,
 ) -> list[Path]:
-    """Write the requested files for one prediction ``disp [H, W]``; return their paths."""
+    """Write the requested files for one prediction ``disp [H, W]``; return their paths.
+
+    The colour range is ``vmin``/``vmax`` where given, else the ground truth's range
+    (with ``gt``) or the 1st-99th percentile of the prediction (colormap.color_range)."""
     paths = planned_outputs(out, name, formats, color, gt is not None)
     writers = {"pfm": io.write_pfm, "png16": io.write_kitti_png, "npy": io.write_npy}
     for f, p in zip(formats, paths):
         writers[f](p, disp)
     k = len(formats)
     if color != "none":
-        io.write_png(paths[k], io.colorize(disp, cmap=color))
+        lo, hi = colormap.color_range(disp, vmin, vmax, gt)
+        pic = io.colorize(disp, cmap=color, vmin=lo, vmax=hi)
+        io.write_png(paths[k], colormap.with_colorbar(pic, lo, hi, color) if colorbar else pic)
         k += 1
     if gt is not None:
         io.write_png(paths[k], io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
@@ -641,8 +705,98 @@ def _check_memory(model, sizes: dict, max_memory: int | None, skip_bad: bool) ->
 # subcommands
 
 
+def _depth_formats(args) -> list[str]:
+    text = args.depth_format
+    if text is None:
+        return ["npy"] if (args.depth or args.intrinsics) else []
+    fmts = [f.strip().lower() for f in text.split(",") if f.strip()]
+    for f in fmts:
+        if f not in geometry.DEPTH_FORMATS:
+            raise CLIError(f"unknown depth format {f!r}; use any of {', '.join(geometry.DEPTH_FORMATS)}")
+    return list(dict.fromkeys(fmts))
+
+
+def _calibrations(args, pairs: list[Pair], wanted: bool) -> dict[str, geometry.Calibration]:
+    """Calibration of every pair (by name): ``--intrinsics`` (+ ``--baseline``) for all, or the
+    Middlebury / KITTI file beside each left image. Refused before the model loads."""
+    if not wanted:
+        return {}
+    try:
+        if args.intrinsics:
+            c = geometry.parse_intrinsics(args.intrinsics).with_baseline(args.baseline)
+            if c.baseline is None:
+                raise CLIError("--intrinsics gives no baseline: add --baseline B (metres)", args.intrinsics)
+            return {pair.name: c for pair in pairs}
+        calibs = {}
+        for pair in pairs:
+            f = geometry.find_calibration(pair.left)
+            if f is None:
+                raise CLIError("depth and point clouds need a calibration: no calib.txt or KITTI calibration "
+                               "beside the images; give --intrinsics and --baseline", pair.left)
+            calibs[pair.name] = geometry.read_calibration(f).with_baseline(args.baseline)
+        return calibs
+    except geometry.CalibrationError as e:
+        raise CLIError(e.problem, e.path or None) from None
+
+
+def _extra_outputs(out: Path, name: str, args, depth_formats: Sequence[str], geo: bool, with_gt: bool) -> dict:
+    """Depth, point-cloud and picture files of one pair beyond :func:`planned_outputs`."""
+    names = {"npy": f"{name}_depth.npy", "pfm": f"{name}_depth.pfm", "png16": f"{name}_depth16.png"}
+    extra = {}
+    if geo:
+        extra.update({f"depth_{f}": out / names[f] for f in depth_formats})
+        if args.ply:
+            extra["ply"] = out / f"{name}.ply"
+    if with_gt and args.log_error:
+        extra["log_error"] = out / f"{name}_error_log.png"
+    if args.side_by_side:
+        extra["side"] = out / f"{name}_side.png"
+    return extra
+
+
+def _write_extras(extra: dict, disp, left, gt, calib, args, color: str, bar) -> int:
+    written = 0
+    if calib is not None:
+        depth = geometry.depth_from_disparity(disp, calib)
+        for key, path in extra.items():
+            if key.startswith("depth_"):
+                over = geometry.write_depth(path, depth, key[len("depth_"):])
+                written += 1
+                if over:
+                    bar.print(f"{PROG}: warning: {over} pixels beyond 65.535 m written as 0 (no depth) in {path}")
+        if "ply" in extra:
+            xyz, rgb = geometry.point_cloud(depth, left, calib, args.max_depth, args.ply_stride)
+            geometry.write_ply(extra["ply"], xyz, rgb)
+            written += 1
+    if "log_error" in extra:
+        io.write_png(extra["log_error"], colormap.kitti_error_map(disp, gt[0], gt[1]))
+        written += 1
+    if "side" in extra:
+        lo, hi = colormap.color_range(disp, args.vmin, args.vmax, gt)
+        panels = [left, io.colorize(disp, cmap=color if color != "none" else "jet", vmin=lo, vmax=hi)]
+        if gt is not None:
+            panels.append(colormap.kitti_error_map(disp, gt[0], gt[1]))
+        io.write_png(extra["side"], colormap.side_by_side(*panels))
+        written += 1
+    return written
+
+
+def _check_scale(scale: float | None) -> float | None:
+    if scale is None or scale == 1:
+        return None
+    if not (math.isfinite(scale) and 0 < scale <= 1):
+        raise CLIError(f"--scale must be in (0, 1], got {scale:g}")
+    return scale
+
+
 def cmd_infer(args) -> int:
     formats = _parse_formats(args.format)
+    depth_formats = _depth_formats(args)
+    scale = _check_scale(args.scale)
+    if args.ply_stride < 1:
+        raise CLIError("--ply-stride must be at least 1")
+    if args.max_depth is not None and not args.max_depth > 0:
+        raise CLIError("--max-depth must be positive")
     out = Path(args.out)
     max_pixels = _max_pixels(args)
     max_memory = parse_bytes(args.max_memory) if args.max_memory else None
@@ -651,11 +805,23 @@ def cmd_infer(args) -> int:
     pairs = resolve_pairs(args.inputs)
     if args.gt:
         _attach_gt(pairs, args.gt)
+    elif args.no_gt:
+        for pair in pairs:
+            pair.gt = None
+    geo = bool(depth_formats or args.ply)
+    calibs = _calibrations(args, pairs, geo)
     inputs = [p for pair in pairs for p in (pair.left, pair.right, pair.gt) if p is not None]
     patterns = [x for x in list(args.inputs) + ([args.gt] if args.gt else []) if glob.has_magic(x)]
-    planned = [o for pair in pairs for o in planned_outputs(out, pair.name, formats, args.color, pair.gt is not None)]
+    planned, extras = [], {}
+    for pair in pairs:
+        planned += planned_outputs(out, pair.name, formats, args.color, pair.gt is not None)
+        extras[pair.name] = _extra_outputs(out, pair.name, args, depth_formats, geo, pair.gt is not None)
+        planned += list(extras[pair.name].values())
     check_outputs(planned, inputs, patterns)
     check_writable(out)
+    for pair in pairs:
+        if pair.auto_gt:
+            print(f"{pair.name}: ground truth {pair.gt}", flush=True)
     # every input is read once before the (slow) model load so bad input fails fast
     skips = Skips(args.skip_bad)
     good, sizes = [], {}
@@ -663,11 +829,17 @@ def cmd_infer(args) -> int:
         try:
             left, _, _ = _read_inputs(pair, max_pixels)
             _check_range(left, pair.left, args.strict_range)
+            if pair.name in calibs:
+                try:
+                    geometry.check_size(calibs[pair.name], left.shape[1])
+                except geometry.CalibrationError as e:
+                    raise CLIError(e.problem, e.path or pair.left) from None
         except BAD_INPUT as e:
             skips.bad(pair.name, e, len(pairs))
             continue
         good.append(pair)
-        sizes.setdefault(left.shape[:2], (pair.name, pair.left))
+        run_shape = colormap.scaled_shape(*left.shape[:2], scale) if scale else left.shape[:2]
+        sizes.setdefault(run_shape, (pair.name, pair.left))
     if not good:
         raise CLIError(f"none of the {len(pairs)} pairs can be read")
     model = _load_model(args)
@@ -676,25 +848,38 @@ def cmd_infer(args) -> int:
     model_max = _max_disp(model)
     eval_max = args.eval_max_disp or metrics_mod.protocol_max_disp(model_max)
     refused = _check_memory(model, sizes, max_memory, args.skip_bad)
-    runner = Runner(model, args.iters, retime=not args.no_retime, max_memory=max_memory)
+    if scale:
+        for line in _memory_lines(model, sizes, scale):
+            print(line, flush=True)
     bar = Progress(len(good), "infer")
+    runner = Runner(model, args.iters, retime=not args.no_retime, log=bar.print, max_memory=max_memory)
     acc = metrics_mod.MetricAccumulator(args.threshold, eval_max)
     n_files = n_pairs = 0
     try:
         for pair in good:
             try:
                 left, right, gt = _read_inputs(pair, max_pixels)
-                if left.shape[:2] in refused:
-                    raise CLIError(refused[left.shape[:2]], pair.left)
-                disp, _ = runner(left, right, pair.left)
+                run_l, run_r = left, right
+                if scale:
+                    shape = colormap.scaled_shape(*left.shape[:2], scale)
+                    run_l, run_r = colormap.resize_image(left, shape), colormap.resize_image(right, shape)
+                if run_l.shape[:2] in refused:
+                    raise CLIError(refused[run_l.shape[:2]], pair.left)
+                compiled = sum(runner.compile_s.values())
+                disp, _ = runner(run_l, run_r, pair.left)
+                compiled = sum(runner.compile_s.values()) - compiled
             except BAD_INPUT as e:
                 skips.bad(pair.name, e, len(pairs))
                 continue
             if not skips.check_finite(pair.name, disp, pair.left):
-                bar.update(pair.name)
+                bar.update(pair.name, compiled)
                 continue
             _warn_saturated(pair.name, disp, model_max, bar)
-            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, eval_max))
+            if scale:
+                disp = colormap.upsample_disparity(disp, left.shape[:2])
+            n_files += len(write_outputs(out, pair.name, disp, formats, args.color, gt, args.threshold, eval_max,
+                                         vmin=args.vmin, vmax=args.vmax, colorbar=args.colorbar))
+            n_files += _write_extras(extras[pair.name], disp, left, gt, calibs.get(pair.name), args, args.color, bar)
             n_pairs += 1
             if gt is not None:
                 r = acc.add(pair.name, disp, gt[0], gt[1])
@@ -702,17 +887,34 @@ def cmd_infer(args) -> int:
                     bar.print(f"{pair.name}: no valid ground-truth pixel")
                 else:
                     bar.print(f"{pair.name}: EPE {r.epe:.3f} px, Bad-{args.threshold:g} {r.bad:.2f} %")
-            bar.update(pair.name)
+            bar.update(pair.name, compiled)
     finally:
         bar.clear()
     print(f"wrote {n_files} files for {n_pairs} of {len(pairs)} pair(s) to {out}")
-    if args.gt and n_pairs > 1:
+    if any(p.gt is not None for p in good) and n_pairs > 1:
         s = acc.summary()
         if s.images:
             print(f"mean over {s.images} image(s): EPE {s.epe:.3f} px, Bad-{args.threshold:g} {s.bad:.2f} %")
     for line in runner.report():
         print(line)
     return skips.exit_code()
+
+
+def _memory_lines(model, sizes: dict, scale: float) -> list[str]:
+    check = getattr(model, "check_memory", None)
+    if not callable(check):
+        return []
+    from .memory import format_bytes
+
+    lines = []
+    for (h, w) in sorted(sizes):
+        try:
+            need = check(h, w, 1, 1 << 62)  # the estimate only; the limit was checked before
+        except ValueError:
+            continue
+        if isinstance(need, (int, float)):
+            lines.append(f"running at {h} x {w} (--scale {scale:g}): memory estimate {format_bytes(need)}")
+    return lines
 
 
 def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -752,7 +954,8 @@ def cmd_demo(args) -> int:
         print(line, flush=True)
     model_max = _max_disp(model)
     max_disp = metrics_mod.protocol_max_disp(model_max)
-    runner = Runner(model, args.iters)
+    # a second run only measures the steady-state time: done on request
+    runner = Runner(model, args.iters, retime=args.time, log=lambda line: print(line, flush=True))
     disp, _ = runner(left, right, "motorcycle")
     skips = Skips(False)
     if not skips.check_finite("motorcycle", disp, "motorcycle"):
@@ -760,10 +963,17 @@ def cmd_demo(args) -> int:
     _warn_saturated("motorcycle", disp, model_max, Progress(1))
     valid = np.isfinite(gt).astype(np.float32)
     threshold = 2.0
-    files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp)
+    files = write_outputs(out, "motorcycle", disp, ["pfm", "png16"], args.color, (gt, valid), threshold, max_disp,
+                          vmin=args.vmin, vmax=args.vmax, colorbar=args.colorbar)
+    if args.side_by_side:
+        lo, hi = colormap.color_range(disp, args.vmin, args.vmax, (gt, valid))
+        side = out / "motorcycle_side.png"
+        io.write_png(side, colormap.side_by_side(left, io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi),
+                                                 colormap.kitti_error_map(disp, gt, valid)))
+        files.append(side)
     r = metrics_mod.image_metrics(disp, gt, valid, threshold, max_disp, name="motorcycle")
     h, w = left.shape[:2]
-    print(f"Motorcycle (Middlebury 2014, {w}x{h}, from scikit-image): "
+    print(f"Motorcycle (Middlebury 2014, {h} x {w}, from scikit-image): "
           f"{r.valid_pixels} valid GT pixels below max_disp {max_disp}")
     if r.excluded:
         print("EPE: n/a, Bad-2: n/a (no valid pixel)")
@@ -797,7 +1007,8 @@ def _parse_roots(values: Sequence[str], names: Sequence[str]) -> dict[str, Path]
     return roots
 
 
-_SUBMISSION_FOR = {"kitti": ("KITTI2012", "KITTI2015"), "middlebury": ("Middlebury",), "eth3d": ("ETH3D",)}
+_SUBMISSION_FOR = {"kitti": ("KITTI2012", "KITTI2015"),
+                   "middlebury": ("Middlebury", "MiddleburyF", "MiddleburyH", "MiddleburyQ"), "eth3d": ("ETH3D",)}
 
 
 def _finite_or_none(x):
@@ -808,9 +1019,29 @@ def _fmt(x, nd: int) -> str:
     return "n/a" if x is None else f"{x:.{nd}f}"
 
 
+def _with_resolution(name: str, resolution: str | None) -> str:
+    """``Middlebury`` + ``--resolution Q`` -> ``MiddleburyQ``; other datasets have no resolution option."""
+    if resolution is None:
+        return name
+    base = name[:-1] if name in {f"Middlebury{r}" for r in ds_mod.MIDDEVAL3_RESOLUTIONS} else name
+    if base != "Middlebury":
+        raise CLIError(f"--resolution applies to the Middlebury (MiddEval3) dataset, not {name}")
+    return f"Middlebury{resolution}"
+
+
+def _default_checkpoint(args) -> str | None:
+    if args.checkpoint is not None:
+        return args.checkpoint
+    from . import api
+
+    p = api._default_weights()
+    return None if p is None else str(p)
+
+
 def cmd_eval(args) -> int:
     try:
-        names = [ds_mod.get_config(n.strip()).name for n in args.dataset.split(",") if n.strip()]
+        names = [_with_resolution(ds_mod.get_config(n.strip()).name, args.resolution)
+                 for n in args.dataset.split(",") if n.strip()]
     except ValueError as e:
         raise CLIError(str(e)) from None
     if not names:
@@ -908,13 +1139,16 @@ def cmd_eval(args) -> int:
         t_start = len(runner.times)
         nonfinite = []
         bar = Progress(len(keep), n)
+        runner.log = bar.print
         try:
             for i in keep:
                 try:
                     s = dataset[i]
                     if s.left.shape[:2] in refused:
                         raise CLIError(refused[s.left.shape[:2]], entries[i].left)
+                    compiled = sum(runner.compile_s.values())
                     disp, seconds = runner(s.left, s.right, entries[i].left)
+                    compiled = sum(runner.compile_s.values()) - compiled
                 except BAD_INPUT as err:
                     skips.bad(f"{n}/{entries[i].name}", err, total)
                     continue
@@ -924,11 +1158,11 @@ def cmd_eval(args) -> int:
                 else:
                     _warn_saturated(f"{n}/{s.name}", disp, model_max, bar)
                 row = {"dataset": n, "name": s.name, "epe": None, "bad": None, "valid_pixels": None,
-                       "excluded": None, "seconds": seconds, "status": "ok" if finite else "nonfinite"}
+                       "excluded": None, "seconds": seconds, "status": "ok" if finite else "nonfinite", "d1": None}
                 if s.disp is not None:
                     # a non-finite prediction is scored as it is: infinite error inside the mask
                     r = acc.add(s.name, disp, s.disp, s.valid)
-                    row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded)
+                    row.update(epe=r.epe, bad=r.bad, valid_pixels=r.valid_pixels, excluded=r.excluded, d1=r.d1)
                     if r.excluded:
                         bar.print(f"{n}/{s.name}: no valid pixel, excluded from the mean")
                 rows.append(row)
@@ -936,20 +1170,22 @@ def cmd_eval(args) -> int:
                     if args.save_pred:
                         io.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
                     if args.save_color:
-                        io.write_png(out / n / "color" / f"{s.name}.png", io.colorize(disp, cmap=args.color))
+                        lo, hi = colormap.color_range(disp, gt=None if s.disp is None else (s.disp, s.valid))
+                        io.write_png(out / n / "color" / f"{s.name}.png",
+                                     io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi))
                     if args.save_errormap and s.disp is not None:
                         io.write_png(out / n / "errormap" / f"{s.name}.png",
                                      io.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))
                     if writer is not None:
                         writer.add(s.name, disp, seconds)
-                bar.update(s.name)
+                bar.update(s.name, compiled)
         finally:
             bar.clear()
         summ = acc.summary()
         times = runner.times[t_start:]
         if summ.images:
             # the original's log line, for side-by-side comparison
-            print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}")
+            print(f"{n}/EPE: {summ.epe:.2f}, {n}/Bad {thr:g}px: {summ.bad:.2f}, {n}/D1: {summ.d1:.2f}")
         skipped_here = [x for x in skips.skipped if x["name"].startswith(n + "/")]
         results[n] = {
             "root": str(roots[n]),
@@ -965,17 +1201,18 @@ def cmd_eval(args) -> int:
             "nonfinite": nonfinite,
             "epe": _finite_or_none(summ.epe),
             "bad": _finite_or_none(summ.bad),
+            "d1": _finite_or_none(summ.d1),
             "seconds_per_image": float(np.mean(times)) if times else None,
             "compile_seconds": {f"{h}x{w}": s for (h, w), s in list(runner.compile_s.items())[n_compile:]},
         }
     # markdown table
     print()
-    print("| Dataset | Mask | Images | Excluded | Skipped | EPE (px) | Bad (%) | Threshold (px) | s/image |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| Dataset | Mask | Images | Excluded | Skipped | EPE (px) | Bad (%) | Threshold (px) | D1 (%) | s/image |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n, r in results.items():
         print(f"| {n} | {r['mask'] or 'n/a'} | {r['scored_images']}/{r['images']} | {len(r['excluded'])} | "
               f"{len(r['skipped'])} | {_fmt(r['epe'], 3)} | {_fmt(r['bad'], 2)} | {r['threshold']:g} | "
-              f"{_fmt(r['seconds_per_image'], 3)} |")
+              f"{_fmt(r['d1'], 2)} | {_fmt(r['seconds_per_image'], 3)} |")
     print()
     for line in runner.report():
         print(line)
@@ -984,12 +1221,13 @@ def cmd_eval(args) -> int:
             "model": {"name": getattr(model, "name", None), "checkpoint": args.checkpoint,
                       "trained": getattr(model, "trained", None), "dtype": args.dtype, "max_disp": model_max},
             "iters": args.iters,
+            "provenance": provenance.record(model, _default_checkpoint(args)),
             "complete": not (skips.skipped or skips.nonfinite),
             "datasets": results,
         }
         io.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
         buf = _stdio.StringIO()
-        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status"]
+        cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status", "d1"]
         w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for row in rows:
@@ -1003,10 +1241,23 @@ def cmd_eval(args) -> int:
 # parser and entry point
 
 
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _preset_names() -> list[str]:
+    from .config import PRESETS
+
+    return sorted(PRESETS)
+
+
 def _model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--checkpoint", required=required, default=None,
                    help="weights (.safetensors or converted folder); default: the package weights")
-    p.add_argument("--preset", default=None, help="model preset when the checkpoint does not imply one")
+    p.add_argument("--preset", default=None, choices=_preset_names(), metavar="NAME",
+                   help="model preset when the checkpoint does not imply one: " + ", ".join(_preset_names()))
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
@@ -1030,14 +1281,35 @@ def _safety_args(p: argparse.ArgumentParser) -> None:
                         f"{metrics_mod.PROTOCOL_MAX_DISP}, or the model's max_disp if larger)")
 
 
+def _picture_args(p: argparse.ArgumentParser, log_error: bool = True) -> None:
+    g = p.add_argument_group("pictures")
+    g.add_argument("--vmin", type=float, default=None,
+                   help="disparity at the bottom of the colour map (default: the ground truth's minimum, else "
+                        "the prediction's 1st percentile)")
+    g.add_argument("--vmax", type=float, default=None,
+                   help="disparity at the top of the colour map (default: the ground truth's maximum, else the "
+                        "prediction's 99th percentile)")
+    g.add_argument("--colorbar", action="store_true", help="add a colour bar with its range to the colour picture")
+    g.add_argument("--side-by-side", action="store_true",
+                   help="also write NAME_side.png: left image | disparity | KITTI log-colour error (with ground truth)")
+    if not log_error:
+        return
+    g.add_argument("--log-error", action="store_true",
+                   help="also write NAME_error_log.png, KITTI's log-colour error map (blue small, red: error > 3 px "
+                        "and > 5 %%), next to the binary NAME_error.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="PromptStereo stereo matching in JAX.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("infer", help="predict disparity for stereo pairs",
                        description="Predict disparity for LEFT RIGHT files, two folders/globs, or one folder of "
                                    "im0.png/im1.png scenes or a KITTI folder (image_2/image_3).")
-    p.add_argument("inputs", nargs="+", metavar="INPUT")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="LEFT RIGHT image files, two folders or globs, or one folder (scenes or KITTI)")
     _model_args(p)
     p.add_argument("--out", default="ps_jax_output", help="output folder (default ps_jax_output)")
     p.add_argument("--format", default="pfm,png16", help="comma list of pfm, png16, npy, or none (default pfm,png16)")
@@ -1046,19 +1318,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=3.0, help="bad-pixel threshold for --gt (default 3)")
     p.add_argument("--no-retime", action="store_true",
                    help="do not rerun the first pair of each padded shape (its time then includes compilation)")
+    p.add_argument("--no-gt", action="store_true",
+                   help="ignore ground truth found beside the images (disp0GT.pfm, KITTI disp_occ_0/)")
+    _picture_args(p)
+    g = p.add_argument_group("depth and point clouds")
+    g.add_argument("--intrinsics", default=None, metavar="K",
+                   help="fx,fy,cx,cy, or a file with a 3x3 K matrix, a Middlebury calib.txt or a KITTI calibration "
+                        "(default with --depth/--ply: calib.txt or the KITTI calibration beside the images)")
+    g.add_argument("--baseline", type=float, default=None, metavar="B",
+                   help="stereo baseline in metres (depth comes in its unit); overrides the calibration file's")
+    g.add_argument("--depth", action="store_true",
+                   help="write depth = fx * B / disparity (implied by --intrinsics or --depth-format)")
+    g.add_argument("--depth-format", default=None, metavar="FMTS",
+                   help="comma list of npy, pfm (float32 metres, no depth: NaN / inf), png16 (uint16 millimetres, "
+                        "0 = no depth); default npy")
+    g.add_argument("--ply", action="store_true", help="write a coloured binary point cloud NAME.ply")
+    g.add_argument("--max-depth", type=float, default=None, metavar="M",
+                   help="leave points farther than this (metres) out of the point cloud")
+    g.add_argument("--ply-stride", type=int, default=1, metavar="N",
+                   help="keep every N-th pixel in each direction in the point cloud (default 1)")
+    p.add_argument("--scale", type=float, default=None, metavar="S",
+                   help="run at S times the resolution (0 < S <= 1) and upsample the disparity back, values "
+                        "times 1/S; prints the memory estimate at the scaled size")
     _safety_args(p)
     p.set_defaults(func=cmd_infer)
 
     p = sub.add_parser("demo", help="run on the Middlebury Motorcycle pair shipped with scikit-image")
     _model_args(p)
     p.add_argument("--out", default="ps_jax_demo", help="output folder (default ps_jax_demo)")
-    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet", help="colour map of the picture (default jet)")
+    p.add_argument("--time", action="store_true",
+                   help="run the pair a second time to report the steady-state time without compilation")
+    _picture_args(p, log_error=False)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("eval", help="evaluate on benchmark datasets (original protocol)",
                        description="Datasets: " + ", ".join(ds_mod.EVAL_CONFIGS))
     _model_args(p)
-    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS))
+    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS)
+                   + " (Middlebury is MiddEval3 at H; MiddleburyF/H/Q pick the resolution)")
+    p.add_argument("--resolution", choices=ds_mod.MIDDEVAL3_RESOLUTIONS, default=None,
+                   help="MiddEval3 resolution for --dataset Middlebury: F (full), H (half, default) or Q (quarter)")
     p.add_argument("--root", action="append", required=True,
                    help="dataset root; repeat as NAME=PATH for different datasets")
     p.add_argument("--mask", choices=("all", "noc"), default=None, help="override the default mask")
@@ -1068,7 +1368,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for summary.json, per_image.csv and saved pictures")
     p.add_argument("--save-pred", action="store_true", help="save predictions as PFM")
     p.add_argument("--save-color", action="store_true", help="save colour pictures")
-    p.add_argument("--color", choices=("jet", "turbo"), default="jet")
+    p.add_argument("--color", choices=("jet", "turbo"), default="jet", help="colour map of --save-color (default jet)")
     p.add_argument("--save-errormap", action="store_true", help="save bad-pixel pictures")
     p.add_argument("--submission", choices=sub_mod.SUBMISSION_KINDS, default=None,
                    help="also write benchmark submission files")
