@@ -41,9 +41,15 @@ def load_any(src, preset=None, max_disp=None, seed=0):
 
 
 def convert(src, dst, preset=None, max_disp=None, seed=0):
-    """src (torch file or converted dir) -> dst (a directory, or a torch file by suffix)."""
-    params, cfg, kind = load_any(src, preset, max_disp, seed)
+    """src (torch file or converted dir) -> dst (a directory, or a torch file by suffix).
+
+    dst appears complete or not at all; an existing dst file (or non-empty folder) is
+    refused before any work, so no output ever replaces an input.
+    """
     dst = Path(dst)
+    if dst.exists() and (not dst.is_dir() or any(dst.iterdir())):
+        raise FileExistsError(f"output exists: {dst} (remove it or choose another name)")
+    params, cfg, kind = load_any(src, preset, max_disp, seed)
     if dst.suffix in TORCH_SUFFIXES:
         cv.save_torch(dst, params)
     else:
@@ -61,8 +67,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     try:
         cfg, kind = convert(args.src, args.dst, args.preset, args.max_disp, args.seed)
-    except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
-        print(f"torch_to_flax: error: {e}", file=sys.stderr)
+    except (CheckpointError, OSError, ValueError, ImportError) as e:  # OSError: missing, existing, unwritable
+        msg = " ".join(str(e).split())  # one line
+        if isinstance(e, CheckpointError) and Path(args.src).name not in msg:
+            msg = f"{args.src}: {msg}"
+        print(f"torch_to_flax: error: {msg}", file=sys.stderr)
         return 2
     print(f"{kind} {args.src} -> {args.dst} (embed {cfg.vit.embed_dim}, features {cfg.features}, "
           f"max_disp {cfg.max_disp})")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
 from pathlib import Path
 from typing import Dict, Mapping, Optional, Tuple
@@ -20,35 +21,83 @@ _HEADS = {v.embed_dim: v.num_heads for v in VIT_PRESETS.values()}
 _LAYERS = {v.depth: v.layers for v in VIT_PRESETS.values()}
 
 
+def _first_line(e) -> str:
+    lines = str(e).strip().splitlines()
+    return lines[0][:300] if lines else type(e).__name__
+
+
+def _load_torch_file(path: Path):
+    try:
+        import torch
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError(f"reading {path.name} needs torch: pip install 'ps-jax[torch]'") from e
+    import pickle
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if not (magic.startswith(b"PK\x03\x04") or magic[:1] == b"\x80"):  # torch's zip format, or a legacy pickle
+        raise ck.CheckpointError(f"{path}: not a torch checkpoint (neither a zip archive nor a pickle; "
+                                 f"starts with {magic!r})")
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        m = re.search(r"GLOBAL (\S+)", str(e))
+        if m or "weights only" in str(e).lower():
+            what = f" ({m.group(1)})" if m else ""
+            raise ck.CheckpointError(
+                f"{path}: torch.load(weights_only=True) refuses this file: it holds Python objects other than "
+                f"tensors{what}; not loaded, since unpickling them could run code") from None
+        raise ck.CheckpointError(f"{path}: not a torch checkpoint ({_first_line(e)})") from None
+    except (RuntimeError, EOFError, OSError, ValueError, AttributeError) as e:
+        raise ck.CheckpointError(f"{path}: not a readable torch checkpoint ({_first_line(e)})") from None
+
+
+def check_finite(state: Mapping[str, np.ndarray], source) -> None:
+    """Raise CheckpointError naming every tensor of ``state`` that holds a NaN/inf."""
+    bad = [f"{k} ({int(np.sum(~np.isfinite(v)))} of {v.size})" for k, v in state.items()
+           if np.issubdtype(np.asarray(v).dtype, np.inexact) and not np.all(np.isfinite(v))]
+    if bad:
+        raise ck.CheckpointError(f"{source}: non-finite values (NaN/inf) in {len(bad)} tensors: " + ", ".join(bad[:10])
+                                 + (", ..." if len(bad) > 10 else ""))
+
+
 def read_state_dict(path) -> Dict[str, np.ndarray]:
     """A torch checkpoint file -> {key: float32 numpy array}.
 
     .safetensors is read without torch; .pth/.pt need torch (the `torch` extra).
     A wrapper dict ({"state_dict": ...} / {"model": ...}) and a DDP `module.`
-    prefix are unwrapped.
+    prefix are unwrapped. A file that does not read (truncated, another format, a
+    pickle that weights_only refuses) or holds a NaN/inf tensor raises
+    CheckpointError naming the file (and the tensors).
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"checkpoint not found: {path}")
+    if path.is_dir():
+        raise ck.CheckpointError(f"{path} is a folder, not a checkpoint file")
     if path.suffix == ".safetensors":
         from safetensors.numpy import load_file
-        state = load_file(str(path))
-    elif path.suffix in (".pth", ".pt", ".bin", ".ckpt"):
         try:
-            import torch
-        except ImportError as e:  # pragma: no cover - depends on the environment
-            raise ImportError(f"reading {path.name} needs torch: pip install 'ps-jax[torch]'") from e
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
+            state = load_file(str(path))
+        except Exception as e:  # SafetensorError (not exported as a stable type), OSError
+            raise ck.CheckpointError(f"{path}: not a readable .safetensors file ({_first_line(e)})") from None
+    elif path.suffix in (".pth", ".pt", ".bin", ".ckpt"):
+        obj = _load_torch_file(path)
         for k in ("state_dict", "model", "module"):
             if isinstance(obj, dict) and k in obj and isinstance(obj[k], dict):
                 obj = obj[k]
+        if not isinstance(obj, dict):
+            raise ck.CheckpointError(f"{path}: holds a {type(obj).__name__}, not a state dict of tensors")
         state = {k: v.detach().float().numpy() for k, v in obj.items() if hasattr(v, "detach")}
     else:
         raise ValueError(f"unknown checkpoint format {path.suffix!r} ({path}): "
                          "expected .safetensors, .pth or a converted directory")
-    if state and all(k.startswith("module.") for k in state):
+    if not state:
+        raise ck.CheckpointError(f"{path}: holds no tensors")
+    if all(k.startswith("module.") for k in state):
         state = {k[len("module."):]: v for k, v in state.items()}
-    return {k: np.asarray(v, np.float32) for k, v in state.items()}
+    state = {k: np.asarray(v, np.float32) for k, v in state.items()}
+    check_finite(state, path)
+    return state
 
 
 def is_dav2(state: Mapping) -> bool:
@@ -75,13 +124,13 @@ def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optiona
 
     embed = shape("pretrained.pos_embed")[-1]
     depth = len({m.group(1) for k in state for m in [re.match(rf"{pre}pretrained\.blocks\.(\d+)\.", k)] if m})
-    features = state[f"{head}.scratch.layer1_rn.weight"].shape[0]
-    out_ch = tuple(state[f"{head}.projects.{i}.weight"].shape[0] for i in range(4))
+    features = shape(f"{head}.scratch.layer1_rn.weight")[0]
+    out_ch = tuple(shape(f"{head}.projects.{i}.weight")[0] for i in range(4))
     fields = dict(features=features, out_channels=out_ch)
     if not dav2:
-        fields["feat_dim"] = tuple(state[f"fnet.feat_transfer.conv{s}x.0.weight"].shape[0] for s in (4, 8, 16, 32))
-        fields["stem_dim"] = tuple(state[f"stem.{k}.0.conv.weight"].shape[0] for k in range(5))
-        fields["gwc_group"] = state["classifier.weight"].shape[1]
+        fields["feat_dim"] = tuple(shape(f"fnet.feat_transfer.conv{s}x.0.weight")[0] for s in (4, 8, 16, 32))
+        fields["stem_dim"] = tuple(shape(f"stem.{k}.0.conv.weight")[0] for k in range(5))
+        fields["gwc_group"] = shape("classifier.weight")[1]
     base = None
     if preset is not None:
         base = get_config(preset)
@@ -155,38 +204,192 @@ def config_from_json(text: str) -> PromptStereoConfig:
     return PromptStereoConfig(vit=vit, **{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
+# fields the weights were trained with (not max_disp, which the '576' checkpoints change, nor runtime options)
+_RUNTIME = ("max_disp", "dtype", "lookup", "remat", "unroll")
+CHECKSUM_FILE = "params.sha256"
+
+
+def params_sha256(params) -> str:
+    """sha256 over every leaf in sorted path order: path, dtype, shape, then the bytes (C order)."""
+    import hashlib
+    h = hashlib.sha256()
+    for path, v in sorted(ck.flatten(params).items()):
+        a = np.ascontiguousarray(np.asarray(v))
+        h.update(f"{'/'.join(path)}|{a.dtype.str}|{a.shape}\n".encode())
+        h.update(memoryview(a).cast("B"))
+    return h.hexdigest()
+
+
+def _weight_fields(cfg: PromptStereoConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    return json.loads(json.dumps({k: v for k, v in d.items() if k not in _RUNTIME}))
+
+
+def _write_synced(path: Path, text: str) -> None:
+    with open(path, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def save_orbax(directory, params, cfg: PromptStereoConfig):
-    """Write params (orbax) and config.json into `directory` (created; must not exist)."""
+    """Write params (orbax), config.json and params.sha256 into `directory` (created;
+    must not exist or be empty).
+
+    Built in a hidden sibling folder and renamed into place at the end, so the folder
+    appears complete or not at all; a killed conversion leaves only the hidden
+    folder, which the next conversion to the same place removes.
+    """
+    import shutil
+
     import orbax.checkpoint as ocp
+    from . import io as psio
     directory = Path(directory).resolve()
-    if directory.exists() and any(directory.iterdir()):
+    if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise FileExistsError(f"output directory is not empty: {directory}")
-    directory.mkdir(parents=True, exist_ok=True)
+    check_finite({"/".join(p): np.asarray(v) for p, v in ck.flatten(params).items()}, "params to save")
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    psio.clean_stale_tmp(directory)
+    tmp = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        host = jax.tree_util.tree_map(np.asarray, params)
+        with ocp.StandardCheckpointer() as c:
+            c.save(tmp / "params", host)
+        _write_synced(tmp / "config.json", config_to_json(cfg))
+        _write_synced(tmp / CHECKSUM_FILE, json.dumps({"sha256": params_sha256(host), "config": _weight_fields(cfg)},
+                                                      indent=1))
+        if directory.exists():
+            directory.rmdir()  # empty (checked above)
+        os.rename(tmp, directory)
+        psio.fsync_dir(directory.parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _stored_shapes(params_dir: Path) -> Dict[Tuple[str, ...], tuple]:
+    import orbax.checkpoint as ocp
     with ocp.StandardCheckpointer() as c:
-        c.save(directory / "params", jax.tree_util.tree_map(np.asarray, params))
-    (directory / "config.json").write_text(config_to_json(cfg))
+        meta = c.metadata(params_dir)
+    tree = getattr(getattr(meta, "item_metadata", meta), "tree", None)
+    if tree is None:
+        tree = getattr(meta, "item_metadata", meta)
+    return {p: tuple(v.shape) for p, v in ck.flatten(tree).items()}
+
+
+def validate_config(cfg: PromptStereoConfig, shapes: Mapping[Tuple[str, ...], tuple], source) -> None:
+    """Check a config against stored array shapes (Flax paths -> shapes); raise
+    CheckpointError naming each contradicting field (and each mis-shaped array)."""
+    problems = []
+    v = cfg.vit
+    if v.embed_dim % v.num_heads:
+        problems.append(f"vit.num_heads={v.num_heads} does not divide vit.embed_dim={v.embed_dim}")
+    if len(v.layers) != 4 or list(v.layers) != sorted(set(v.layers)) or not all(0 <= i < v.depth for i in v.layers):
+        problems.append(f"vit.layers={list(v.layers)} must be 4 increasing block indices below vit.depth={v.depth}")
+    if not (np.isfinite(v.ln_eps) and v.ln_eps > 0):
+        problems.append(f"vit.ln_eps={v.ln_eps} must be a positive number")
+    # what the shapes tell: widths, depth, gwc_group (infer_config reads them from the arrays)
+    torch_shapes = {}
+    for p, shp in shapes.items():
+        key = ck.path_to_torch_key(p)
+        torch_shapes[key] = np.broadcast_to(np.float32(0), ck._to_torch(key, np.empty(shp, np.float32)).shape)
+    try:
+        told = infer_config(torch_shapes, preset=cfg)
+    except ck.CheckpointError as e:
+        raise ck.CheckpointError(f"{source}: {e}") from None
+    pairs = [("vit.embed_dim", v.embed_dim, told.vit.embed_dim), ("vit.depth", v.depth, told.vit.depth)]
+    pairs += [(f, getattr(cfg, f), getattr(told, f)) for f in ("features", "out_channels", "feat_dim", "stem_dim",
+                                                               "gwc_group")]
+    problems += [f"{f}={a} but the stored arrays give {b}" for f, a, b in pairs if a != b]
+    if not problems:
+        try:
+            ref = {p: tuple(x.shape) for p, x in ck.flatten(reference_shapes(cfg)).items()}
+        except ValueError as e:  # the config itself is invalid (PromptStereoConfig's own checks)
+            raise ck.CheckpointError(f"{source}: {e}") from None
+        missing = sorted(set(ref) - set(shapes))
+        extra = sorted(set(shapes) - set(ref))
+        shaped = [f"{'/'.join(p)} stored {shapes[p]}, config expects {ref[p]}" for p in ref
+                  if p in shapes and shapes[p] != ref[p]]
+        if missing:
+            problems.append(f"{len(missing)} arrays the config expects are not stored ({'/'.join(missing[0])}, ...)")
+        if extra:
+            problems.append(f"{len(extra)} stored arrays the config does not expect ({'/'.join(extra[0])}, ...)")
+        problems += shaped[:5]
+    if problems:
+        raise ck.CheckpointError(f"{source}: config.json contradicts the stored params: " + "; ".join(problems))
 
 
 def load_orbax(directory) -> Tuple[dict, PromptStereoConfig]:
+    """A folder written by save_orbax -> (params, config).
+
+    Refused with a CheckpointError naming the problem: config.json unreadable or
+    contradicting the stored shapes (or the fields recorded at conversion in
+    params.sha256), arrays that do not read back, a NaN/inf tensor, a params
+    checksum that differs from the one stored (flipped bytes). Folders written
+    before the checksum existed load without that one check.
+    """
     import orbax.checkpoint as ocp
     directory = Path(directory).resolve()
     cfg_file = directory / "config.json"
     if not cfg_file.exists() or not (directory / "params").exists():
         raise FileNotFoundError(f"not a converted ps-jax checkpoint (needs config.json and params/): {directory}")
-    cfg = config_from_json(cfg_file.read_text())
+    try:
+        cfg = config_from_json(cfg_file.read_text())
+    except (ValueError, TypeError, KeyError, AttributeError) as e:  # JSON, unknown/missing field, invalid value
+        raise ck.CheckpointError(f"{cfg_file}: not a valid model config ({_first_line(e)})") from None
+    recorded = None
+    sum_file = directory / CHECKSUM_FILE
+    if sum_file.exists():
+        try:
+            recorded = json.loads(sum_file.read_text())
+            recorded["sha256"], recorded["config"]
+        except (ValueError, KeyError, TypeError) as e:
+            raise ck.CheckpointError(f"{sum_file}: unreadable ({_first_line(e)})") from None
+        now = _weight_fields(cfg)
+        changed = [f"{k}: {json.dumps(recorded['config'].get(k))} at conversion, {json.dumps(now.get(k))} now"
+                   for k in sorted(set(now) | set(recorded["config"])) if now.get(k) != recorded["config"].get(k)]
+        if changed:
+            raise ck.CheckpointError(f"{cfg_file}: differs from the config the params were written with: "
+                                     + "; ".join(changed))
+    try:
+        shapes = _stored_shapes(directory / "params")
+    except Exception as e:  # orbax raises many types for damaged metadata
+        raise ck.CheckpointError(f"{directory / 'params'}: unreadable array metadata ({_first_line(e)})") from None
+    validate_config(cfg, shapes, directory)
     ref = reference_shapes(cfg)
-    with ocp.StandardCheckpointer() as c:
-        params = c.restore(directory / "params", ref)
+    try:
+        with ocp.StandardCheckpointer() as c:
+            params = c.restore(directory / "params", ref)
+    except Exception as e:  # tensorstore / orbax: truncated or damaged chunks
+        raise ck.CheckpointError(f"{directory / 'params'}: arrays do not read back ({_first_line(e)})") from None
+    params = jax.tree_util.tree_map(np.asarray, params)
+    check_finite(ck.params_to_state_dict(params), directory)
+    if recorded is not None and params_sha256(params) != recorded["sha256"]:
+        raise ck.CheckpointError(f"{directory}: params checksum differs from {CHECKSUM_FILE} "
+                                 "(the array files changed after conversion: damaged or edited)")
     return params, cfg
 
 
 def save_torch(path, params, metadata: Optional[Dict[str, str]] = None):
-    """Export Flax params in the original layout: .safetensors (as released) or .pth."""
+    """Export Flax params in the original layout: .safetensors (as released) or .pth.
+
+    Written to a hidden temporary file beside ``path``, fsynced and renamed (the
+    file appears whole or not at all, with ordinary permissions); non-finite
+    params are refused.
+    """
+    from . import io as psio
     path = Path(path)
     state = ck.params_to_state_dict(params)
+    check_finite(state, "params to export")
     if path.suffix == ".safetensors":
-        from safetensors.numpy import save_file
-        save_file(state, str(path), metadata=metadata or {"format": "pt"})
+        from safetensors.numpy import save
+        data = save(state, metadata=metadata or {"format": "pt"})
+        with psio.atomic_write(path, "wb") as f:
+            f.write(data)
     else:
         import torch
-        torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in state.items()}, str(path))
+        with psio.atomic_write(path, "wb") as f:
+            torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in state.items()}, f)

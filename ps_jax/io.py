@@ -9,6 +9,7 @@ is either complete or absent.
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 from pathlib import Path
@@ -64,13 +65,53 @@ def _umask() -> int:
     return mask
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_tmp(path: str | os.PathLike) -> list:
+    """Remove the hidden ``.<name>.<pid>.*.tmp`` siblings of ``path`` whose writer is
+    gone (killed mid-write); returns the removed paths. Folders too (see convert)."""
+    import shutil
+
+    path = Path(path)
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        pid = p.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and _alive(int(pid)):
+            continue
+        with contextlib.suppress(OSError):
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            removed.append(p)
+    return removed
+
+
+def fsync_dir(folder: str | os.PathLike) -> None:
+    """Make a rename in ``folder`` durable (best effort where directories cannot be opened)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterator[IO]:
     """Open a temporary file next to ``path``; move it into place on success.
 
-    The parent folder is created if needed. On any exception (including
-    KeyboardInterrupt) the temporary file is removed and ``path`` is left as it
-    was before the call.
+    The parent folder is created if needed. The data is fsynced before the rename,
+    and temporary files left by a killed writer of the same ``path`` are removed.
+    On any exception (including KeyboardInterrupt) the temporary file is removed
+    and ``path`` is left as it was before the call.
 
     Parameters
     ----------
@@ -83,14 +124,18 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterato
         raise ValueError(f"atomic_write only supports write modes, got {mode!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    clean_stale_tmp(path)
+    # the writer's pid in the name tells a later writer whether this file is stale
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode, **kwargs) as f:
             yield f
             f.flush()
+            os.fsync(f.fileno())
         # mkstemp creates 0600 files; give the result ordinary permissions.
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+        fsync_dir(path.parent)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

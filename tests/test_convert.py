@@ -160,3 +160,197 @@ def test_custom_width_needs_preset():
     with pytest.raises(ck.CheckpointError, match="embed_dim 48.*pass a preset"):
         cv.infer_config(state)
     assert cv.infer_config(state, preset=cfg) == cfg
+
+
+# ---------------------------------------------------------------------------
+# failure behaviour: bad files give one line and exit 2, artefacts appear whole,
+# loading refuses non-finite weights, contradicting configs and changed bytes
+
+CONVERT = [sys.executable, str(ROOT / "convert" / "torch_to_flax.py")]
+
+
+def _tiny_state(tiny_dir):
+    return cv.read_state_dict(tiny_dir / "promptstereo_tiny.safetensors")
+
+
+def _bad_inputs(tiny_dir, tmp_path):
+    """name -> (file, text the one-line error must hold)."""
+    import os
+    from safetensors.numpy import save_file
+    torch = pytest.importorskip("torch")
+    state = _tiny_state(tiny_dir)
+    raw = (tiny_dir / "promptstereo_tiny.safetensors").read_bytes()
+    out = {}
+    p = tmp_path / "truncated.safetensors"
+    p.write_bytes(raw[: len(raw) // 2])
+    out["truncated"] = (p, "not a readable .safetensors file")
+    p = tmp_path / "renamed.safetensors"
+    renamed = dict(state)
+    renamed["classifier.weigth"] = renamed.pop("classifier.weight")
+    save_file(renamed, str(p))
+    out["renamed key"] = (p, "classifier.weight")
+    p = tmp_path / "code.pth"
+    torch.save({"w": torch.zeros(2), "hook": os.getcwd}, str(p))  # a global: weights_only refuses it
+    out["refused pickle"] = (p, "weights_only=True) refuses")
+    p = tmp_path / "picture.pth"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    out["wrong type"] = (p, "not a")
+    p = tmp_path / "nan.safetensors"
+    nan = dict(state)
+    nan["conf.1.bias"] = np.full_like(nan["conf.1.bias"], np.nan)
+    save_file(nan, str(p))
+    out["nan weight"] = (p, "non-finite values (NaN/inf) in 1 tensors: conf.1.bias")
+    return out
+
+
+@pytest.mark.parametrize("case", ["truncated", "renamed key", "refused pickle", "wrong type", "nan weight"])
+def test_converter_bad_input_one_line_exit_2(tiny_dir, tmp_path, case):
+    src, want = _bad_inputs(tiny_dir, tmp_path)[case]
+    dst = tmp_path / "out"
+    r = subprocess.run(CONVERT + [str(src), str(dst)], capture_output=True, text=True, timeout=300)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert want in lines[0] and src.name in lines[0], lines[0]
+    assert not dst.exists() and not list(tmp_path.glob(".out.*"))
+
+
+def test_infer_config_names_a_missing_key(tiny_dir):
+    state = _tiny_state(tiny_dir)
+    for key in ("classifier.weight", "fnet.mono_head.scratch.layer1_rn.weight", "stem.2.0.conv.weight"):
+        with pytest.raises(ck.CheckpointError, match=re.escape(f"checkpoint lacks {key}")):
+            cv.infer_config({k: v for k, v in state.items() if k != key})
+
+
+def test_converter_refuses_existing_output(tiny_dir, tmp_path):
+    dst = tmp_path / "w.safetensors"
+    dst.write_bytes(b"user data")
+    r = subprocess.run(CONVERT + [str(tiny_dir / "promptstereo_tiny.safetensors"), str(dst)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "output exists" in r.stderr and dst.read_bytes() == b"user data"
+
+
+def test_exports_atomic_with_normal_permissions(tiny_dir, tmp_path):
+    import os
+    params = cv.params_from_state_dict(_tiny_state(tiny_dir), cv.infer_config(_tiny_state(tiny_dir)))
+    old = os.umask(0o022)
+    try:
+        for name in ("w.safetensors", "w.pth"):
+            # a temporary file of a killed writer (pid 2**22+1 does not exist) and one of a live writer
+            stale = tmp_path / f".{name}.{2**22 + 1}.abc123.tmp"
+            live = tmp_path / f".{name}.{os.getpid()}.def456.tmp"
+            stale.write_bytes(b"half")
+            live.write_bytes(b"busy")
+            cv.save_torch(tmp_path / name, params)
+            assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
+            assert not stale.exists() and live.exists()
+            live.unlink()
+            again = cv.read_state_dict(tmp_path / name)
+            assert set(again) == set(_tiny_state(tiny_dir))
+        # a failing write leaves the previous file as it was and no temporary file
+        before = (tmp_path / "w.pth").read_bytes()
+        bad = {"a": {"kernel": np.full((2, 2), np.nan, np.float32)}}
+        with pytest.raises(ck.CheckpointError, match="non-finite"):
+            cv.save_torch(tmp_path / "w.pth", bad)
+        assert (tmp_path / "w.pth").read_bytes() == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["w.pth", "w.safetensors"]
+    finally:
+        os.umask(old)
+
+
+def test_converted_folder_appears_whole(tiny_dir, tmp_path, monkeypatch):
+    state = _tiny_state(tiny_dir)
+    cfg = cv.infer_config(state)
+    params = cv.params_from_state_dict(state, cfg)
+    dst = tmp_path / "conv"
+    # a crash after params/ was written: nothing at dst, no hidden folder left
+    def boom(path, text):
+        raise OSError("disk full")
+    monkeypatch.setattr(cv, "_write_synced", boom)
+    with pytest.raises(OSError, match="disk full"):
+        cv.save_orbax(dst, params, cfg)
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+    # what kill -9 leaves (a hidden build folder of a dead process) does not block the next conversion
+    stale = tmp_path / f".conv.{2**22 + 1}.tmp"
+    (stale / "params").mkdir(parents=True)
+    cv.save_orbax(dst, params, cfg)
+    assert not stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["conv"]
+    assert sorted(p.name for p in dst.iterdir()) == ["config.json", "params", "params.sha256"]
+    got, got_cfg = cv.load_orbax(dst)
+    assert got_cfg == cfg
+    back = ck.params_to_state_dict(got)
+    assert all(np.array_equal(back[k], state[k]) for k in state)
+
+
+@pytest.fixture
+def converted(tiny_dir, tmp_path):
+    state = _tiny_state(tiny_dir)
+    cfg = cv.infer_config(state)
+    dst = tmp_path / "conv"
+    cv.save_orbax(dst, cv.params_from_state_dict(state, cfg), cfg)
+    return dst
+
+
+def _edit_config(folder, **changes):
+    import json
+    d = json.loads((folder / "config.json").read_text())
+    for k, v in changes.items():
+        if k.startswith("vit."):
+            d["vit"][k[4:]] = v
+        else:
+            d[k] = v
+    (folder / "config.json").write_text(json.dumps(d))
+
+
+@pytest.mark.parametrize("field,value,with_checksum,want", [
+    ("vit.num_heads", 3, False, "vit.num_heads=3 does not divide vit.embed_dim=32"),
+    ("vit.num_heads", 4, True, "num_heads"),  # divides 32: only the recorded config can tell
+    ("vit.layers", [2, 5, 8, 30], False, "vit.layers=[2, 5, 8, 30] must be 4 increasing block indices"),
+    ("vit.layers", [1, 5, 8, 11], True, "layers"),
+    ("vit.ln_eps", -1.0, False, "vit.ln_eps=-1.0 must be a positive number"),
+    ("vit.ln_eps", 1e-5, True, "ln_eps"),
+    ("gwc_group", 8, False, "gwc_group=8 but the stored arrays give 4"),
+    ("stem_dim", [8, 16, 24, 32, 48], False, "stem_dim=(8, 16, 24, 32, 48) but the stored arrays give"),
+    ("vit.depth", 6, False, "vit.depth=6 but the stored arrays give 12"),
+])
+def test_load_validates_config_against_stored_arrays(converted, field, value, with_checksum, want):
+    if not with_checksum:
+        (converted / "params.sha256").unlink()  # a folder from before the checksum: the shapes decide
+    _edit_config(converted, **{field: value})
+    with pytest.raises(ck.CheckpointError, match=re.escape(want)):
+        cv.load_orbax(converted)
+
+
+def test_load_refuses_nan_weight_and_changed_bytes(converted, tiny_dir, tmp_path):
+    import json
+    import orbax.checkpoint as ocp
+    state = _tiny_state(tiny_dir)
+    cfg = cv.infer_config(state)
+    # a NaN written behind the converter's back (orbax directly), no checksum to help
+    nan = dict(state)
+    nan["hnet.2.1.bias"] = nan["hnet.2.1.bias"].copy()
+    nan["hnet.2.1.bias"][3] = np.inf
+    folder = tmp_path / "nan"
+    folder.mkdir()
+    with ocp.StandardCheckpointer() as c:
+        c.save(folder / "params", cv.params_from_state_dict(nan, cfg))
+    (folder / "config.json").write_text(cv.config_to_json(cfg))
+    with pytest.raises(ck.CheckpointError, match=r"non-finite values \(NaN/inf\) in 1 tensors: hnet\.2\.1\.bias \(1 of 32\)"):
+        cv.load_orbax(folder)
+    # the checksum itself: a different digest on record is detected
+    rec = json.loads((converted / "params.sha256").read_text())
+    assert rec["sha256"] == cv.params_sha256(cv.params_from_state_dict(state, cfg))
+    (converted / "params.sha256").write_text(json.dumps({**rec, "sha256": "0" * 64}))
+    with pytest.raises(ck.CheckpointError, match="params checksum differs"):
+        cv.load_orbax(converted)
+    (converted / "params.sha256").write_text(json.dumps(rec))
+    cv.load_orbax(converted)
+    # flipped bytes in the largest array file: refused (undecodable chunk or checksum)
+    data = max((p for p in (converted / "params").rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    raw = bytearray(data.read_bytes())
+    for i in range(len(raw) // 2, len(raw) // 2 + 8):
+        raw[i] ^= 0xFF
+    data.write_bytes(bytes(raw))
+    with pytest.raises(ck.CheckpointError, match="params checksum differs|do not read back|non-finite"):
+        cv.load_orbax(converted)
