@@ -196,7 +196,7 @@ def _train_cmd(run_dir, steps):
     # relative folders, as the configs give them (run from the test's tmp folder)
     run_dir = run_dir.name
     return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
-            f"--total_steps={steps}", "--crop=(64,128)", "--synth_size=(80,160)", "--synth_max_disp=20",
+            f"--total_steps={steps}", "--crop", "64", "128", "--synth_size", "80", "160", "--synth_max_disp=20",
             "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2",
             "--val_synthetic=0", f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none",
             "--tensorboard=false"]
@@ -244,13 +244,13 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     killed = len(_rows(run))
     assert max(x["step"] for x in _rows(run)) < steps
 
-    # 2) resume, then SIGTERM after its first step: it must save where it is and exit 0
+    # 2) resume, then SIGTERM after its first step: it must save where it is and exit 75 (requeue)
     p = subprocess.Popen(_train_cmd(run, steps), env=env, cwd=tmp_path, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     _wait(p, lambda: len(_rows(run)) > killed, "the resumed run's first step")
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=300)
-    assert p.returncode == 0, err[-3000:]
+    assert p.returncode == 75, err[-3000:]
     first = int(next(l for l in out.splitlines() if l.startswith("resumed")).split()[-1])
     assert first >= 4
     termed = _rows(run)[killed:]

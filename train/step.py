@@ -31,7 +31,7 @@ from ps_jax.model import forward
 from train.schedule import one_cycle
 
 __all__ = ["StepConfig", "TrainState", "partition", "merge", "gradless_paths", "make_optimizer",
-           "init_state", "make_step", "loss_fn"]
+           "init_state", "make_step", "loss_fn", "all_finite", "nonfinite_leaves"]
 
 ORIGINAL_FREEZE = ("fnet/pretrained", "fnet/mono_head")
 
@@ -211,8 +211,30 @@ def init_state(params, cfg, sc: StepConfig, seed=0):
     return TrainState(jnp.zeros((), jnp.int32), train, opt_state, rng), const
 
 
+def all_finite(tree):
+    """True [] (a traced bool) when every element of every leaf of ``tree`` is finite."""
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
+
+
+def nonfinite_leaves(tree):
+    """Paths ('a/b/kernel') of the float leaves of ``tree`` holding a NaN or inf (host check)."""
+    out = []
+    for kp, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        if jnp.issubdtype(jnp.result_type(x), jnp.inexact) and not bool(jnp.all(jnp.isfinite(x))):
+            out.append("/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in kp))
+    return out
+
+
 def make_step(cfg, sc: StepConfig):
-    """-> ``step(state, const, batch) -> (state, metrics)`` (not jitted; see parallel)."""
+    """-> ``step(state, const, batch) -> (state, metrics)`` (not jitted; see parallel).
+
+    Non-finite guard: when the loss, the gradient norm or any updated parameter is
+    NaN/inf, the step keeps the old params and optimizer state (a select inside the
+    program, no host round trip) and reports ``metrics['finite'] = 0``; the step
+    counter and the RNG still advance, so the data position and the schedule do too.
+    """
     opt = make_optimizer(sc)
     sched = schedule(sc)
     unroll = jax.default_backend() == "cpu" if sc.unroll is None else sc.unroll
@@ -224,7 +246,12 @@ def make_step(cfg, sc: StepConfig):
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = opt.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {"loss": loss, "lr": sched(state.step), "grad_norm": optax.tree.norm(grads),
+        grad_norm = optax.tree.norm(grads)
+        finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm) & all_finite(params)
+        keep = lambda new, old: jnp.where(finite, new, old)
+        params = jax.tree_util.tree_map(keep, params, state.params)
+        opt_state = jax.tree_util.tree_map(keep, opt_state, state.opt_state)
+        metrics = {"loss": loss, "lr": sched(state.step), "grad_norm": grad_norm, "finite": finite,
                    "epe": aux["epe"], "1px": aux["1px"], "3px": aux["3px"], "5px": aux["5px"],
                    "terms": aux["terms"]}
         rng = jax.random.key_data(jax.random.split(jax.random.wrap_key_data(state.rng))[0])

@@ -1,11 +1,17 @@
-"""Train PromptStereo: ``python train/train.py --config NAME [--field=value ...]``.
+"""Train PromptStereo: ``python train/train.py --config NAME [--field value ...]``.
 
 NAME is a file of ``train/configs/`` (``sceneflow``, ``unlimited``,
-``tiny-synthetic``); any field of ``TrainConfig`` can be overridden, e.g.
-``--total_steps=500 --crop=(64,128) --roots.sceneflow=/data/SceneFlow``.
-Re-running the same command resumes from the latest checkpoint in ``ckpt_dir``.
-Metrics go to stdout, ``<log_dir>/metrics.jsonl`` and TensorBoard event files in
-``<log_dir>/tb``; the final weights are exported in the original torch layout.
+``tiny-synthetic``); any field of ``TrainConfig`` can be overridden (``--help``
+lists them), e.g. ``--total_steps=500 --crop 64 128 --roots.sceneflow /data/SceneFlow``.
+Re-running the same command resumes from the latest readable checkpoint in
+``ckpt_dir``; a changed field that changes the run is refused unless
+``--allow_config_change True``. Metrics go to stdout, ``<log_dir>/metrics.jsonl``
+and TensorBoard event files in ``<log_dir>/tb``; the final weights are exported
+in the original torch layout.
+
+Exit status: 0 done; 2 bad command line or config (one line); 3 stopped after
+``max_nonfinite_steps`` non-finite steps in a row (nothing saved after the last
+good step); 75 (EX_TEMPFAIL) stopped by SIGTERM/SIGINT, resumable.
 """
 
 from __future__ import annotations
@@ -19,82 +25,104 @@ if __package__ in (None, ""):
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
     sys.path.insert(0, str(_here.parent))
 
-import ast
 import dataclasses
 import importlib
 import json
 import math
 import os
+import pkgutil
 import time
+import typing
 
 import jax
 import numpy as np
 
-__all__ = ["load_config", "parse_args", "run", "main"]
+__all__ = ["load_config", "known_configs", "parse_args", "config_changes", "run", "main",
+           "EX_USAGE", "EX_DIVERGED"]
+
+EX_USAGE = 2  # bad command line, unknown config, refused resume
+EX_DIVERGED = 3  # max_nonfinite_steps non-finite steps in a row
+
+# fields that do not change what the run computes (where it writes, how often, how fast)
+RUN_NEUTRAL = frozenset({"name", "ckpt_dir", "ckpt_every", "keep", "log_dir", "tensorboard", "export", "workers",
+                         "distributed", "num_devices", "fsdp_min_size", "val_every", "val_sets", "val_synthetic",
+                         "val_iters", "best_metric", "max_nonfinite_steps", "allow_config_change"})
+
+
+class RunError(Exception):
+    """The run stops with ``code`` and a one-line ``message``."""
+
+    def __init__(self, code, message):
+        super().__init__(message)
+        self.code = code
+
+
+def known_configs():
+    """Names of the config files in train/configs/ (dashes, as on the command line)."""
+    import train.configs
+
+    return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(train.configs.__path__) if m.name != "base")
 
 
 def load_config(name):
     """Config file name ('tiny-synthetic' or 'tiny_synthetic') -> TrainConfig."""
+    if name.replace("_", "-") not in known_configs():
+        raise RunError(EX_USAGE, f"unknown config {name!r}; known: {', '.join(known_configs())}")
     mod = importlib.import_module("train.configs." + name.replace("-", "_"))
     return mod.CONFIG
 
 
-def _coerce(text, default):
-    if text.lower() in ("none", "null"):
-        return None
-    if isinstance(default, bool):
-        if text.lower() in ("1", "true", "yes", "on"):
-            return True
-        if text.lower() in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"not a boolean: {text!r}")
-    if isinstance(default, str):
-        return text
-    try:
-        value = ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
-    if isinstance(default, float) and isinstance(value, int):
-        value = float(value)
-    if isinstance(value, list):
-        value = tuple(value)
-    return value
+def _optional_str_fields(cls):
+    hints = typing.get_type_hints(cls)
+    return [f.name for f in dataclasses.fields(cls)
+            if type(None) in typing.get_args(hints[f.name]) and str in typing.get_args(hints[f.name])]
 
 
 def parse_args(argv):
-    """``['--config', 'x', '--a=1', '--roots.sceneflow=/p']`` -> TrainConfig."""
-    name, overrides = None, []
-    it = iter(argv)
-    for arg in it:
-        if arg == "--config":
-            name = next(it, None)
-        elif arg.startswith("--config="):
-            name = arg.split("=", 1)[1]
-        elif arg.startswith("--") and "=" in arg:
-            overrides.append(arg[2:].split("=", 1))
-        elif arg in ("-h", "--help"):
+    """``['--config', 'x', '--total_steps=1', '--crop', '64', '128']`` -> TrainConfig.
+
+    ``--config`` picks the defaults; tyro parses every TrainConfig field over them
+    (``--help`` with a config lists the fields and their values).
+    """
+    import argparse
+
+    import tyro
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config")
+    known, rest = pre.parse_known_args(argv)
+    if known.config is None:
+        if any(a in ("-h", "--help") for a in rest):
             print(__doc__)
             raise SystemExit(0)
-        else:
-            raise SystemExit(f"unexpected argument {arg!r}: use --config NAME and --field=value")
-    if name is None:
-        raise SystemExit("--config is required (sceneflow, unlimited or tiny-synthetic)")
-    tc = load_config(name)
-    fields = {f.name: f for f in dataclasses.fields(tc)}
-    changes = {}
-    for key, text in overrides:
-        field, _, sub = key.partition(".")
-        if field not in fields:
-            raise SystemExit(f"unknown option --{field}; known: {', '.join(fields)}")
-        if sub:  # a dict entry, e.g. roots.sceneflow
-            d = dict(changes.get(field, getattr(tc, field)))
-            d[sub] = text
-            changes[field] = d
-        else:
-            changes[field] = _coerce(text, getattr(tc, field))
-    tc = dataclasses.replace(tc, **changes)
+        raise RunError(EX_USAGE, f"--config is required ({', '.join(known_configs())})")
+    base = load_config(known.config)
+    tc = tyro.cli(type(base), default=base, args=rest, prog=f"train.py --config {known.config}",
+                  description=__doc__.split("\n\n")[0], use_underscores=True,
+                  config=(tyro.conf.FlagConversionOff,))
+    # 'none' (any case) means None for the optional paths, as in --export=none
+    nones = {f: None for f in _optional_str_fields(type(tc))
+             if isinstance(getattr(tc, f), str) and getattr(tc, f).lower() in ("none", "null")}
+    tc = dataclasses.replace(tc, **nones)
     fmt = lambda v: v.format(name=tc.name) if isinstance(v, str) else v
     return dataclasses.replace(tc, ckpt_dir=fmt(tc.ckpt_dir), log_dir=fmt(tc.log_dir), export=fmt(tc.export))
+
+
+def _jsonable(tc):
+    return json.loads(json.dumps(dataclasses.asdict(tc), default=str))
+
+
+def config_changes(saved, now):
+    """Saved and current config dicts (JSON form) -> ['field: old -> new', ...] over the
+    fields that change the run (not RUN_NEUTRAL); fields missing on one side count."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        if k in RUN_NEUTRAL:
+            continue
+        old, new = saved.get(k, "<absent>"), now.get(k, "<absent>")
+        if old != new:
+            out.append(f"{k}: {json.dumps(old)} -> {json.dumps(new)}")
+    return out
 
 
 def build_params(tc, mcfg):
@@ -225,26 +253,46 @@ def _hms(s):
 
 
 def run(tc):
-    """Train (or resume) according to ``tc``; returns the final metrics dict."""
+    """Train (or resume) according to ``tc``; returns the final metrics dict.
+
+    Raises RunError (code EX_USAGE, EX_DIVERGED or EX_PREEMPTED, one-line message)
+    where the run does not finish.
+    """
     from ps_jax.config import get_config
     from ps_jax.convert import save_torch
     from train import parallel
-    from train.checkpoints import Checkpointer, StopFlag
-    from train.step import StepConfig, init_state, make_step, merge
+    from train.checkpoints import EX_PREEMPTED, Checkpointer, NoReadableCheckpoint, NonFiniteState, StopFlag
+    from train.step import StepConfig, init_state, make_step, merge, nonfinite_leaves
 
     parallel.maybe_initialize(tc.distributed)
-    stop = StopFlag()
+    ckpt = Checkpointer(tc.ckpt_dir, tc.keep, tc.best_metric if (tc.val_sets or tc.val_synthetic) else None)
+    stop = StopFlag(on_exit=ckpt.wait)
+    meta = {"config": _jsonable(tc)}
+    found = ckpt.latest_meta()
+    if found is not None:  # before any compute: a changed run is refused, not resumed
+        changes = config_changes(found[1].get("config", {}), meta["config"])
+        if changes and not tc.allow_config_change:
+            ckpt.close()
+            raise RunError(EX_USAGE, f"{tc.ckpt_dir} holds step {found[0]} of another run: "
+                                     + "; ".join(changes) + " (pass --allow_config_change True to resume anyway)")
+        if changes:
+            print(f"resuming with a changed config: {'; '.join(changes)}", flush=True)
     mcfg = get_config(tc.preset).replace(dtype=tc.dtype, remat=tc.remat)
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,
                     clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze))
     state, const = init_state(build_params(tc, mcfg), mcfg, sc, tc.seed)
     mesh = parallel.make_mesh(tc.num_devices)
     step_fn, state_sh, const_sh = parallel.compile_step(make_step(mcfg, sc), mesh, state, const, tc.fsdp_min_size)
-    ckpt = Checkpointer(tc.ckpt_dir, tc.keep, tc.best_metric if (tc.val_sets or tc.val_synthetic) else None)
-    meta = {"config": json.loads(json.dumps(dataclasses.asdict(tc), default=str))}
-    if ckpt.latest_step() is not None:
-        state, const, saved = ckpt.restore(state, const, state_sh, const_sh)
+    try:
+        restored = ckpt.restore_latest(state, const, state_sh, const_sh, log=lambda m: print(m, flush=True))
+    except NoReadableCheckpoint as e:
+        ckpt.close()
+        raise RunError(EX_USAGE, f"{e} (move the folder away or pass another --ckpt_dir)") from None
+    if restored is not None:
+        state, const, _, at = restored
         print(f"resumed from {tc.ckpt_dir} at step {int(state.step)}", flush=True)
+        stop.stepped(at)
+        stop.saved(at)
     else:
         state, const = parallel.put(state, state_sh), parallel.put(const, const_sh)
     start = int(state.step)
@@ -257,30 +305,51 @@ def run(tc):
     logger = Logger(tc, tc.total_steps, start, main_host)
     loader = build_loader(tc, start)
     metrics = {}
-    step = start
+    step = saved = start
+    in_a_row = skipped = 0
     try:
         while step < tc.total_steps and not stop.stop:
             batch = parallel.shard_batch(next(loader), mesh)
             state, m = step_fn(state, const, batch)
             step += 1
+            stop.stepped(step)
             metrics = {k: float(v) for k, v in jax.device_get(m).items() if np.ndim(v) == 0}
             logger.log(step, metrics)
+            if metrics["finite"] < 0.5:  # the step kept the previous params and optimizer state
+                in_a_row, skipped = in_a_row + 1, skipped + 1
+                print(f"step {step}: non-finite loss {metrics['loss']} / grad norm {metrics['grad_norm']}: "
+                      f"update skipped ({in_a_row} in a row, {skipped} in this run)", file=sys.stderr, flush=True)
+                if in_a_row >= tc.max_nonfinite_steps:
+                    raise RunError(EX_DIVERGED, f"stopping at step {step}: {in_a_row} non-finite steps in a row "
+                                                f"(max_nonfinite_steps={tc.max_nonfinite_steps}); nothing saved after "
+                                                f"step {saved}, the last checkpoint in {tc.ckpt_dir}")
+            else:
+                in_a_row = 0
             val = None
             if (tc.val_sets or tc.val_synthetic) and (step % tc.val_every == 0 or step == tc.total_steps):
                 val = validate(tc, _host(merge(state.params, const)), mcfg)
                 logger.log(step, val)
             if step % tc.ckpt_every == 0 or step == tc.total_steps or stop.stop:
-                ckpt.save(step, state, const, {**meta, "loader": loader.state(), "metrics": metrics}, val)
+                try:
+                    ckpt.save(step, state, const, {**meta, "loader": loader.state(), "metrics": metrics}, val)
+                except NonFiniteState as e:
+                    raise RunError(EX_DIVERGED, str(e)) from None
+                saved = step
+                stop.saved(step)
     finally:
         loader.close()
         ckpt.close()
         logger.close()
     if stop.stop:
-        print(f"signal {stop.signal}: saved step {step}, exiting", flush=True)
-        return metrics
+        what = f"saved step {step}" if saved == step and step > start else f"nothing to save since step {saved}"
+        raise RunError(EX_PREEMPTED, f"signal {stop.signal}: {what}, exiting ({EX_PREEMPTED})")
     if tc.export and main_host:
+        final = _host(merge(state.params, const))
+        bad = nonfinite_leaves(final)
+        if bad:
+            raise RunError(EX_DIVERGED, f"not exporting {tc.export}: non-finite values in {', '.join(bad[:5])}")
         Path(tc.export).parent.mkdir(parents=True, exist_ok=True)
-        save_torch(tc.export, _host(merge(state.params, const)))
+        save_torch(tc.export, final)
         print(f"exported {tc.export}", flush=True)
     return metrics
 
@@ -295,7 +364,13 @@ def _host(tree):
 
 
 def main(argv=None):
-    run(parse_args(sys.argv[1:] if argv is None else argv))
+    """Command line entry; returns the exit status (see the module docstring)."""
+    try:
+        run(parse_args(sys.argv[1:] if argv is None else argv))
+    except RunError as e:
+        stream = sys.stdout if e.code == 75 else sys.stderr
+        print(f"train.py: {e}" if e.code != 75 else str(e), file=stream, flush=True)
+        return e.code
     return 0
 
 

@@ -9,17 +9,29 @@ dropped. The sample in slot ``j`` of step ``t`` is augmented with
 so the loader state is just the next step number, and resuming from it
 reproduces the same batches whatever the worker count.
 
+A sample that fails to decode (the source raises :class:`BadSample`) is reported
+on stderr with its step, slot and file, and replaced by the next index that
+decodes (at most ``MAX_BAD`` tries): a pure function of the index too, so every
+resume skips it the same way instead of stopping at the same step.
+
 grain's ``MapDataset`` over step numbers + ``mp_prefetch`` runs whole
 batches in worker processes; shared memory carries the arrays back.
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
-__all__ = ["BatchBuilder", "Loader"]
+__all__ = ["BatchBuilder", "Loader", "BadSample", "MAX_BAD"]
 
 _KEYS = ("left", "right", "disp", "valid")
+MAX_BAD = 16  # this many undecodable samples in a row: the dataset itself is broken
+
+
+class BadSample(Exception):
+    """A dataset sample that cannot be decoded; the message names its files."""
 
 
 def _worker_init(worker_index, worker_count):
@@ -61,16 +73,29 @@ class BatchBuilder:
         start = k * self.global_batch + self.first_slot
         return self._order(epoch)[start:start + self.local]
 
+    def _read(self, index, step, slot):
+        """-> (sample, index used): ``index``, or the next one that decodes."""
+        n = len(self.source)
+        for k in range(min(MAX_BAD, n)):
+            i = (int(index) + k) % n
+            try:
+                return self.source[i], i
+            except BadSample as e:
+                print(f"step {step} slot {slot}: skipped sample {i}: {e}", file=sys.stderr, flush=True)
+        raise RuntimeError(f"step {step}: {min(MAX_BAD, n)} samples in a row from index {int(index)} "
+                           "fail to decode (see the lines above)")
+
     def __call__(self, step):
-        samples = []
+        samples, used = [], []
         for j, idx in enumerate(self.indices(step)):
-            sample = self.source[int(idx)]
+            sample, i = self._read(idx, int(step), self.first_slot + j)
             if self.transform is not None:
                 rng = np.random.default_rng([self.seed, 1, int(step), self.first_slot + j])
                 sample = self.transform(sample, rng)
             samples.append(sample)
+            used.append(i)
         batch = {k: np.stack([np.asarray(s[k], np.float32) for s in samples]) for k in _KEYS}
-        batch["index"] = np.asarray(self.indices(step), np.int64)
+        batch["index"] = np.asarray(used, np.int64)
         return batch
 
 

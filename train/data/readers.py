@@ -57,7 +57,11 @@ def load(sample: Sample) -> dict:
 
 
 class FileDataset:
-    """Random-access view of a sample list; ``ds[i]`` is ``load(samples[i])``."""
+    """Random-access view of a sample list; ``ds[i]`` is ``load(samples[i])``.
+
+    A file that is missing or does not decode raises
+    :class:`train.data.loader.BadSample` naming the sample's files.
+    """
 
     def __init__(self, samples):
         self.samples = list(samples)
@@ -66,7 +70,13 @@ class FileDataset:
         return len(self.samples)
 
     def __getitem__(self, index):
-        return load(self.samples[index])
+        from train.data.loader import BadSample
+
+        s = self.samples[index]
+        try:
+            return load(s)
+        except (OSError, ValueError, cv2.error) as e:  # ImageReadError is a ValueError/OSError
+            raise BadSample(f"{e} (left {s.left}, right {s.right}, disparity {s.disp})") from e
 
 
 # ---------------------------------------------------------------------------

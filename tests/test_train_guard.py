@@ -1,0 +1,230 @@
+"""Failure behaviour of training: undecodable samples, the command line, and the
+train.py runs that must stop cleanly (SIGTERM during the first compile, a changed
+config, a corrupt latest checkpoint, a diverged run).
+
+The train.py runs share one persistent XLA cache; two step programs get compiled
+(the normal lr and the diverging one), a few minutes on a 2-core CPU."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ps_jax import io as psio
+from train.data import readers
+from train.data.loader import BadSample, Loader
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = [sys.executable, str(ROOT / "train" / "train.py")]
+
+
+# ---------------------------------------------------------------------------
+# a sample that fails to decode
+
+
+def _sceneflow_tree(root, n=6, h=16, w=24):
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        rel = f"frames_finalpass/TRAIN/A/{i:04d}/left/0001.png"
+        for side in ("left", "right"):
+            psio.write_png(root / rel.replace("left", side), rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+        psio.write_pfm(root / rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm"),
+                       rng.uniform(1, 8, (h, w)).astype(np.float32))
+    return readers.sceneflow(str(root))
+
+
+def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path, capfd):
+    samples = _sceneflow_tree(tmp_path)
+    broken = samples[3]
+    Path(broken.left).write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 20)  # a truncated PNG
+    ds = readers.FileDataset(samples)
+    with pytest.raises(BadSample, match=f"left {broken.left}"):
+        ds[3]
+    make = lambda **kw: Loader(ds, None, 2, seed=4, workers=0, process_index=0, process_count=1, **kw)
+    loader = make()
+    batches = [next(loader) for _ in range(6)]  # 2 epochs of 3 steps: sample 3 comes up twice
+    err = capfd.readouterr().err
+    hits = [l for l in err.splitlines() if "skipped sample 3" in l]
+    assert len(hits) == 2 and all(broken.left in l for l in hits), err
+    used = np.concatenate([b["index"] for b in batches])
+    assert 3 not in used and 4 in used  # replaced by the next index, which decodes
+    # a resume at each step gives the same batches: the bad sample does not stop it
+    for t in range(6):
+        again = next(make(state={"step": t}))
+        assert all(np.array_equal(again[k], batches[t][k]) for k in batches[t]), t
+    capfd.readouterr()
+    # a dataset where nothing decodes is an error naming the step, not an endless loop
+    for s in samples:
+        Path(s.right).write_bytes(b"")
+    with pytest.raises(RuntimeError, match="fail to decode"):
+        next(make())
+
+
+# ---------------------------------------------------------------------------
+# the command line
+
+
+def test_unknown_config_lists_known_ones():
+    r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-synthetic, unlimited"
+
+
+def test_help_lists_the_fields_and_overrides_parse():
+    from train.train import parse_args
+
+    r = subprocess.run(TRAIN + ["--config", "tiny-synthetic", "--help"], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert r.returncode == 0
+    for field in ("--total_steps", "--crop INT INT", "--max_nonfinite_steps", "--allow_config_change", "--roots"):
+        assert field in r.stdout, field
+    tc = parse_args(["--config", "sceneflow", "--roots.sceneflow=/d/SF", "--crop", "64", "128", "--lr=1e-3",
+                     "--export=none", "--stop_disp_grad=False"])
+    assert tc.roots == {"sceneflow": "/d/SF"} and tc.crop == (64, 128) and tc.lr == 1e-3
+    assert tc.export is None and tc.stop_disp_grad is False
+    assert tc.ckpt_dir == "runs/sceneflow/checkpoints"  # {name} filled in
+
+
+def test_config_changes_name_each_field():
+    from train.train import config_changes
+
+    old = {"batch": 2, "crop": [64, 128], "lr": 1e-3, "seed": 1, "total_steps": 4, "workers": 0, "ckpt_dir": "a"}
+    new = dict(old, batch=4, crop=[64, 96], lr=2e-3, seed=2, total_steps=8, workers=3, ckpt_dir="b")
+    assert config_changes(old, new) == ["batch: 2 -> 4", "crop: [64, 128] -> [64, 96]", "lr: 0.001 -> 0.002",
+                                        "seed: 1 -> 2", "total_steps: 4 -> 8"]  # workers, ckpt_dir: same run
+    assert config_changes(old, old) == []
+    assert config_changes({"a": 1}, {}) == ['a: 1 -> "<absent>"']
+
+
+# ---------------------------------------------------------------------------
+# train.py runs
+
+
+def _cmd(run_dir, *extra, steps=4):
+    return TRAIN + ["--config", "tiny-synthetic", f"--total_steps={steps}", "--crop", "64", "128",
+                    "--synth_size", "80", "160", "--synth_max_disp=20", "--synth_photos=none", "--batch=2",
+                    "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=3", "--val_synthetic=0",
+                    f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none", "--tensorboard=False",
+                    *extra]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("xla_cache")
+    return dict(os.environ, PYTHONPATH=str(ROOT), JAX_COMPILATION_CACHE_DIR=str(cache),
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+
+
+def _steps(ck):
+    return sorted(int(p.name) for p in Path(ck).iterdir() if p.name.isdigit())
+
+
+def _rows(run_dir):
+    path = Path(run_dir) / "metrics.jsonl"
+    return [json.loads(l) for l in path.read_text().splitlines()] if path.exists() else []
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, env):
+    """A completed 4-step run (checkpoints 2 and 4)."""
+    run = tmp_path_factory.mktemp("finished")
+    r = subprocess.run(_cmd(run), env=env, cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _steps(run / "ck") == [2, 4] and [x["step"] for x in _rows(run)] == [1, 2, 3, 4]
+    return run
+
+
+def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
+    run = tmp_path / "run"
+    p = subprocess.Popen(_cmd(run, steps=50), env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    lines = []
+    for line in p.stdout:  # the startup line is printed just before the first step (and its compile)
+        lines.append(line)
+        if "trainable params" in line:
+            break
+    assert p.poll() is None, "".join(lines) + p.stderr.read()
+    t = time.time()
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=300)
+    waited = time.time() - t
+    out = "".join(lines) + out
+    print(f"exited {waited:.1f} s after SIGTERM")
+    assert p.returncode == 75, err[-3000:]
+    assert "saved step" not in out and "signal 15: before the first step, nothing to save, exiting (75)" in out
+    assert waited < 30  # the first step's compile alone takes minutes here
+    assert not (run / "ck").exists() or _steps(run / "ck") == []
+    assert _rows(run) == []
+
+
+def test_resume_with_a_changed_config_is_refused(finished, env):
+    before = sorted(p.name for p in (finished / "ck").iterdir()), _rows(finished)
+    r = subprocess.run(_cmd(finished, "--batch=4", "--crop", "64", "96", "--seed=1", "--lr=1e-3", steps=6),
+                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr[-3000:]
+    line = r.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in line
+    for change in ("batch: 2 -> 4", "crop: [64, 128] -> [64, 96]", "lr: 0.0004 -> 0.001", "seed: 666 -> 1",
+                   "total_steps: 4 -> 6", "--allow_config_change True"):
+        assert change in line, change
+    assert "holds step 4 of another run" in line
+    assert (sorted(p.name for p in (finished / "ck").iterdir()), _rows(finished)) == before
+
+
+def _truncate_state(step_dir):
+    for f in (step_dir / "state").rglob("*"):
+        if f.is_file() and f.parent.name == "d":
+            with open(f, "r+b") as fh:
+                fh.truncate(f.stat().st_size // 2)
+
+
+def test_corrupt_latest_checkpoint_falls_back_to_the_previous(finished, tmp_path, env):
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / "metrics.jsonl").unlink()
+    _truncate_state(run / "ck" / "4")
+    r = subprocess.run(_cmd(run), env=env, cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
+    fallback = [l for l in r.stdout.splitlines() if "is unreadable" in l]
+    assert len(fallback) == 1 and f"checkpoint 4 in {run / 'ck'}" in fallback[0], r.stdout
+    assert "resuming from step 2" in fallback[0] and "4.corrupt" in fallback[0]
+    assert f"resumed from {run}/ck at step 2" in r.stdout
+    assert [x["step"] for x in _rows(run)] == [3, 4]
+    # the redone steps equal the original run's bitwise: same program, same state and batches
+    want = {x["step"]: x["loss"] for x in _rows(finished)}
+    assert all(x["loss"] == want[x["step"]] for x in _rows(run))
+    assert _steps(run / "ck") == [2, 4] and (run / "ck" / "4.corrupt").is_dir()
+
+
+def test_diverged_run_stops_with_the_last_good_checkpoint_intact(finished, tmp_path, env):
+    """Resumed with lr=inf every update is non-finite: each is skipped and logged, the
+    second in a row stops the run with exit 3 and nothing saved after step 4."""
+    from train.checkpoints import Checkpointer
+
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    r = subprocess.run(_cmd(run, "--lr=inf", "--max_nonfinite_steps=2", "--allow_config_change=True", steps=8),
+                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "resuming with a changed config: lr: 0.0004 -> Infinity; total_steps: 4 -> 8" in r.stdout
+    skips = [l for l in r.stderr.splitlines() if "update skipped" in l]
+    assert [l.split(":")[0] for l in skips] == ["step 5", "step 6"] and "(2 in a row, 2 in this run)" in skips[1]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("train.py: stopping at step 6: 2 non-finite steps in a row (max_nonfinite_steps=2)")
+    assert "nothing saved after step 4" in last
+    assert _steps(run / "ck") == [2, 4]  # step 6 (a checkpoint step) was not saved
+    # checkpoint 4 is the finished run's, whole, finite and loadable
+    ck = Checkpointer(run / "ck", async_save=False)
+    _, meta = ck.latest_meta()
+    ck.close()
+    assert meta["config"]["lr"] == 4e-4
+    orig, copy = finished / "ck" / "4", run / "ck" / "4"
+    assert all((copy / f.relative_to(orig)).read_bytes() == f.read_bytes() for f in orig.rglob("*") if f.is_file())
