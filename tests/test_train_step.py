@@ -103,6 +103,27 @@ def test_one_step_matches_original(golden):
     assert sum(not np.array_equal(ref, torch_state[k]) for k, ref in after.items()) == 18
 
 
+def test_non_finite_step_is_skipped_without_a_trace(golden):
+    """One NaN pixel makes the loss and every gradient NaN: the step keeps params and
+    optimizer state bit-equal and reports finite=0; the next good step then equals a
+    good step taken from the original state."""
+    batch = _batch(golden.z)
+    bad = dict(batch, left=batch["left"].copy())
+    bad["left"][1, 10, 20, 2] = np.nan
+    before = jax.device_get(golden.state)
+    skipped, m = golden.step(golden.state, golden.const, bad)
+    assert not bool(m["finite"]) and not np.isfinite(float(m["loss"])) and not np.isfinite(float(m["grad_norm"]))
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in
+                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+    assert same(skipped.params, before.params) and same(skipped.opt_state, before.opt_state)
+    assert int(skipped.step) == int(before.step) + 1  # the data position and schedule move on
+    after_skip, m1 = golden.step(skipped, golden.const, batch)
+    direct, m2 = golden.step(golden.state, golden.const, batch)
+    assert bool(m1["finite"]) and float(m1["loss"]) == float(m2["loss"])
+    assert not same(after_skip.params, before.params)
+    assert same(after_skip.params, direct.params) and same(after_skip.opt_state, direct.opt_state)
+
+
 def _split_like(tree, like):
     from train.step import partition
 
