@@ -106,3 +106,14 @@ def test_a_non_finite_state_is_never_saved(tmp_path):
     assert ck.all_steps() == [1]
     ck.close()
     assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["1"]
+
+
+def test_leftover_temporary_folder_of_a_killed_save_is_removed(tmp_path):
+    _two_steps(tmp_path / "ck")
+    # what kill -9 during orbax's write leaves: a step folder under its temporary name
+    (tmp_path / "ck" / "3.orbax-checkpoint-tmp-1797441677692498661" / "state").mkdir(parents=True)
+    ck = Checkpointer(tmp_path / "ck", keep=3, async_save=False)
+    assert ck.all_steps() == [1, 2]
+    ck.save(3, _state(3.0), {"frozen": jnp.ones((2, 2))}, {})
+    ck.close()
+    assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["1", "2", "3"]
