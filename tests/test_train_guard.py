@@ -87,9 +87,9 @@ def test_help_lists_the_fields_and_overrides_parse():
     for field in ("--total_steps", "--crop INT INT", "--max_nonfinite_steps", "--allow_config_change", "--roots"):
         assert field in r.stdout, field
     tc = parse_args(["--config", "sceneflow", "--roots.sceneflow=/d/SF", "--crop", "64", "128", "--lr=1e-3",
-                     "--export=none", "--stop_disp_grad=False"])
+                     "--export=none", "--stop_disp_grad=false", "--remat", "yes", "--tensorboard=0"])
     assert tc.roots == {"sceneflow": "/d/SF"} and tc.crop == (64, 128) and tc.lr == 1e-3
-    assert tc.export is None and tc.stop_disp_grad is False
+    assert tc.export is None and tc.stop_disp_grad is False and tc.remat is True and tc.tensorboard is False
     assert tc.ckpt_dir == "runs/sceneflow/checkpoints"  # {name} filled in
 
 

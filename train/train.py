@@ -78,6 +78,25 @@ def _optional_str_fields(cls):
             if type(None) in typing.get_args(hints[f.name]) and str in typing.get_args(hints[f.name])]
 
 
+_BOOL_WORDS = {"true": "True", "yes": "True", "on": "True", "1": "True",
+               "false": "False", "no": "False", "off": "False", "0": "False"}
+
+
+def _bools_any_case(argv, cls):
+    """tyro takes booleans as True/False only; accept true/false/yes/no/on/off/1/0 too."""
+    hints = typing.get_type_hints(cls)
+    flags = {f"--{f.name}" for f in dataclasses.fields(cls) if hints[f.name] is bool}
+    out, argv = [], list(argv)
+    for i, a in enumerate(argv):
+        name, eq, value = a.partition("=")
+        if eq and name in flags:
+            a = f"{name}={_BOOL_WORDS.get(value.lower(), value)}"
+        elif i > 0 and argv[i - 1] in flags:
+            a = _BOOL_WORDS.get(a.lower(), a)
+        out.append(a)
+    return out
+
+
 def parse_args(argv):
     """``['--config', 'x', '--total_steps=1', '--crop', '64', '128']`` -> TrainConfig.
 
@@ -97,7 +116,7 @@ def parse_args(argv):
             raise SystemExit(0)
         raise RunError(EX_USAGE, f"--config is required ({', '.join(known_configs())})")
     base = load_config(known.config)
-    tc = tyro.cli(type(base), default=base, args=rest, prog=f"train.py --config {known.config}",
+    tc = tyro.cli(type(base), default=base, args=_bools_any_case(rest, type(base)), prog=f"train.py --config {known.config}",
                   description=__doc__.split("\n\n")[0], use_underscores=True,
                   config=(tyro.conf.FlagConversionOff,))
     # 'none' (any case) means None for the optional paths, as in --export=none
