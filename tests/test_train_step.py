@@ -103,6 +103,27 @@ def test_one_step_matches_original(golden):
     assert sum(not np.array_equal(ref, torch_state[k]) for k, ref in after.items()) == 18
 
 
+def test_non_finite_step_is_skipped_without_a_trace(golden):
+    """One NaN pixel makes the loss and every gradient NaN: the step keeps params and
+    optimizer state bit-equal and reports finite=0; the next good step then equals a
+    good step taken from the original state."""
+    batch = _batch(golden.z)
+    bad = dict(batch, left=batch["left"].copy())
+    bad["left"][1, 10, 20, 2] = np.nan
+    before = jax.device_get(golden.state)
+    skipped, m = golden.step(golden.state, golden.const, bad)
+    assert not bool(m["finite"]) and not np.isfinite(float(m["loss"])) and not np.isfinite(float(m["grad_norm"]))
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in
+                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+    assert same(skipped.params, before.params) and same(skipped.opt_state, before.opt_state)
+    assert int(skipped.step) == int(before.step) + 1  # the data position and schedule move on
+    after_skip, m1 = golden.step(skipped, golden.const, batch)
+    direct, m2 = golden.step(golden.state, golden.const, batch)
+    assert bool(m1["finite"]) and float(m1["loss"]) == float(m2["loss"])
+    assert not same(after_skip.params, before.params)
+    assert same(after_skip.params, direct.params) and same(after_skip.opt_state, direct.opt_state)
+
+
 def _split_like(tree, like):
     from train.step import partition
 
@@ -196,7 +217,7 @@ def _train_cmd(run_dir, steps):
     # relative folders, as the configs give them (run from the test's tmp folder)
     run_dir = run_dir.name
     return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
-            f"--total_steps={steps}", "--crop=(64,128)", "--synth_size=(80,160)", "--synth_max_disp=20",
+            f"--total_steps={steps}", "--crop", "64", "128", "--synth_size", "80", "160", "--synth_max_disp=20",
             "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2",
             "--val_synthetic=0", f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none",
             "--tensorboard=false"]
@@ -244,13 +265,13 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     killed = len(_rows(run))
     assert max(x["step"] for x in _rows(run)) < steps
 
-    # 2) resume, then SIGTERM after its first step: it must save where it is and exit 0
+    # 2) resume, then SIGTERM after its first step: it must save where it is and exit 75 (requeue)
     p = subprocess.Popen(_train_cmd(run, steps), env=env, cwd=tmp_path, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     _wait(p, lambda: len(_rows(run)) > killed, "the resumed run's first step")
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=300)
-    assert p.returncode == 0, err[-3000:]
+    assert p.returncode == 75, err[-3000:]
     first = int(next(l for l in out.splitlines() if l.startswith("resumed")).split()[-1])
     assert first >= 4
     termed = _rows(run)[killed:]
