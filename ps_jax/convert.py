@@ -258,10 +258,14 @@ def fresh_state_dict(cfg: PromptStereoConfig, keys, seed: int = 0) -> Dict[str, 
     (measured slower still: 428 s against 154 s eager for the tiny preset)."""
     shapes = torch_shapes(cfg)
     try:
-        return torch_default_init(shapes, keys, seed)
+        out = torch_default_init(shapes, keys, seed)
     except KeyError:
         full = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
         return {k: full[k] for k in keys}
+    if cfg.prompt_block == "zero_init":  # the prompt blocks' 1x1 output starts at zero
+        zero = re.compile(r"^update_block\.stereo_pru\.0\.resConfUnit(Structure|Motion)\.1\.")
+        out = {k: np.zeros_like(v) if zero.match(k) else v for k, v in out.items()}
+    return out
 
 
 def params_from_state_dict(state, cfg: PromptStereoConfig):

@@ -134,15 +134,20 @@ def init_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128
     unit's init inputs take their shapes from `jax.eval_shape` of the initial stage."""
     k1, k2 = jax.random.split(key)
     img = jnp.zeros((1, height, width, 3), jnp.float32)
+    params = dict(InitialStage(cfg).init(k1, img, img, True)["params"])
+    params[UNIT] = init_unit_params(cfg, k2, height, width)
+    return params
+
+
+def init_unit_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128):
+    """The recurrent unit's fresh parameters alone; its inputs' shapes come from
+    `jax.eval_shape` of the initial stage (nothing of the stage is computed)."""
+    img = jax.ShapeDtypeStruct((1, height, width, 3), jnp.float32)
     stage = InitialStage(cfg)
-    enc = stage.init(k1, img, img, True)["params"]
-    e = jax.eval_shape(lambda p: stage.apply({"params": p}, img, img), enc)
+    e = jax.eval_shape(lambda k, a, b: stage.init_with_output(k, a, b)[0], jax.random.PRNGKey(0), img, img)
     corr = jax.eval_shape(lambda v, d: v.lookup(d), e["volume"], e["disp0"])
     unit = build_recurrent_unit(cfg)
-    ub = unit.init(k2, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))
-    params = dict(enc)
-    params[UNIT] = ub["params"]
-    return params
+    return unit.init(key, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))["params"]
 
 
 def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool = False,

@@ -99,8 +99,8 @@ def test_variant_param_trees(shapes):
 
 
 def test_zero_init_prompt_block_starts_closed():
-    cfg = _micro("tiny-prompt-zero-init")
-    pru0 = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))["update_block"]["stereo_pru_0"]
+    from ps_jax.model import init_unit_params
+    pru0 = init_unit_params(_micro("tiny-prompt-zero-init"), jax.random.PRNGKey(0), H, W)["stereo_pru_0"]
     for cue in ("Structure", "Motion"):
         for leaf in jax.tree_util.tree_leaves(pru0[f"resConfUnit{cue}_1"]):
             assert np.all(np.asarray(leaf) == 0)

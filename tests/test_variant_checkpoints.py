@@ -64,3 +64,13 @@ def test_dav2_init_follows_pru_init_and_unit(tiny_dir):
     assert not any(k.startswith("update_block.stereo_pru") for k in gru)
     assert np.array_equal(gru["fnet.stereo_head.scratch.refinenet2.resConfUnit2.conv1.weight"], src)
     assert np.array_equal(gru["fnet.mono_head.projects.0.weight"], dav2["depth_head.projects.0.weight"])
+
+
+def test_dav2_init_of_zero_init_prompts(tiny_dir):
+    dav2 = cv.read_state_dict(tiny_dir / "depth_anything_v2_tiny.pth")
+    cfg = cv.infer_config(dav2).replace(prompt_block="zero_init")
+    got = ck.params_to_state_dict(cv.init_from_dav2(dav2, cfg))
+    for cue in ("Structure", "Motion"):
+        assert not np.any(got[f"update_block.stereo_pru.0.resConfUnit{cue}.1.weight"])
+        assert not np.any(got[f"update_block.stereo_pru.0.resConfUnit{cue}.1.bias"])
+        assert np.any(got[f"update_block.stereo_pru.0.resConfUnit{cue}.0.conv.weight"])
