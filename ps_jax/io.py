@@ -214,74 +214,50 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
 # PFM
 
 
+@contextlib.contextmanager
+def _cv2_quiet():
+    """OpenCV logs its own lines on stderr for a file it cannot decode; the caller
+    raises one clear error instead."""
+    old = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(old)
+
+
 def read_pfm(path: str | os.PathLike) -> np.ndarray:
-    """Read a PFM file.
+    """Read a PFM file with OpenCV (either byte order; rows in image order, top first).
 
-    The sign of the scale selects the byte order (negative = little-endian);
-    rows are flipped because PFM stores the bottom row first.
-
-    Returns
-    -------
-    np.ndarray
-        ``float32 [H, W]`` for ``Pf``, ``float32 [H, W, 3]`` for ``PF``.
+    Values are divided by the magnitude of the header's scale, as OpenCV does (every
+    dataset here writes +-1). Returns ``float32 [H, W]`` for ``Pf``, ``float32
+    [H, W, 3]`` RGB for ``PF``.
     """
     data = _read_bytes(path)
-    # Header: magic, width, height, scale, separated by whitespace; one
-    # whitespace byte ends the header.
-    tokens: list[bytes] = []
-    pos = 0
-    n = len(data)
-    while len(tokens) < 4:
-        while pos < n and data[pos : pos + 1].isspace():
-            pos += 1
-        if pos < n and data[pos : pos + 1] == b"#" and tokens:
-            while pos < n and data[pos : pos + 1] not in (b"\n", b"\r"):
-                pos += 1
-            continue
-        start = pos
-        while pos < n and not data[pos : pos + 1].isspace():
-            pos += 1
-        if start == pos:
-            raise ImageReadError("truncated PFM header", path)
-        tokens.append(data[start:pos])
-        if len(tokens) == 1 and tokens[0] not in (b"Pf", b"PF"):
-            raise ImageReadError("not a PFM file (magic must be 'Pf' or 'PF')", path)
-    if data[pos : pos + 2] == b"\r\n":
-        pos += 2
-    else:
-        pos += 1
+    if data[:2] not in (b"Pf", b"PF") or not data[2:3].isspace():
+        raise ImageReadError("not a PFM file (magic must be 'Pf' or 'PF')", path)
     try:
-        w, h = int(tokens[1]), int(tokens[2])
-        scale = float(tokens[3])
-    except ValueError:
-        raise ImageReadError("malformed PFM header", path) from None
-    if w <= 0 or h <= 0 or scale == 0 or not np.isfinite(scale):
-        raise ImageReadError(f"invalid PFM header (size {w}x{h}, scale {scale})", path)
-    c = 3 if tokens[0] == b"PF" else 1
-    count = w * h * c
-    if n - pos < 4 * count:
-        raise ImageReadError(
-            f"truncated PFM data ({n - pos} bytes for {w}x{h}x{c} floats)", path
-        )
-    dtype = "<f4" if scale < 0 else ">f4"
-    a = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
-    a = a.reshape((h, w, 3) if c == 3 else (h, w))
-    return np.ascontiguousarray(a[::-1]).astype(np.float32, copy=False)
+        with _cv2_quiet():
+            a = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        a = None
+    if a is None or a.size == 0:
+        raise ImageReadError("cannot decode PFM (truncated data or malformed header)", path)
+    # OpenCV returns colour as BGR; PFM stores RGB
+    return a[:, :, ::-1].copy() if a.ndim == 3 else a
 
 
 def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
-    """Write ``float32 [H, W]`` or ``[H, W, 3]`` as little-endian PFM (scale -1)."""
+    """Write ``float32 [H, W]`` or ``[H, W, 3]`` (RGB) as little-endian PFM (scale -1)."""
     a = np.asarray(array, dtype=np.float32)
-    if a.ndim == 2:
-        magic = b"Pf"
-    elif a.ndim == 3 and a.shape[2] == 3:
-        magic = b"PF"
-    else:
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = np.ascontiguousarray(a[:, :, ::-1])  # OpenCV takes BGR
+    elif a.ndim != 2:
         raise ValueError(f"write_pfm needs [H,W] or [H,W,3], got shape {a.shape}")
-    h, w = a.shape[:2]
-    header = magic + b"\n" + f"{w} {h}\n".encode() + b"-1.0\n"
-    body = np.ascontiguousarray(a[::-1]).astype("<f4").tobytes()
-    _write_bytes(path, header + body)
+    ok, buf = cv2.imencode(".pfm", a)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a PFM of shape {a.shape}")
+    _write_bytes(path, buf.tobytes())
 
 
 # ---------------------------------------------------------------------------

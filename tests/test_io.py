@@ -26,13 +26,29 @@ def test_pfm_roundtrip_exact_with_inf(tmp_path):
 
 def test_pfm_layout_little_endian_bottom_row_first(tmp_path):
     a = np.arange(6, dtype=np.float32).reshape(2, 3)  # rows [0 1 2], [3 4 5]
+    a[0, 1], a[1, 0] = np.inf, -0.0
     p = tmp_path / "d.pfm"
     io.write_pfm(p, a)
     raw = p.read_bytes()
-    header = b"Pf\n3 2\n-1.0\n"
-    assert raw.startswith(header)
-    body = struct.unpack("<6f", raw[len(header):])
-    assert body == (3.0, 4.0, 5.0, 0.0, 1.0, 2.0)
+    magic, w, h, scale, body = raw.split(maxsplit=4)
+    assert (magic, int(w), int(h), float(scale)) == (b"Pf", 3, 2, -1.0)  # negative scale: little-endian
+    assert raw.endswith(body) and raw[-len(body) - 1:-len(body)] == b"\n" and len(body) == 24
+    vals = struct.unpack("<6f", body)
+    assert vals[1:4] == (4.0, 5.0, 0.0) and vals[4] == np.inf and vals[5] == 2.0  # bottom row first
+    assert vals[0] == 0.0 and np.signbit(vals[0])
+    assert np.signbit(io.read_pfm(p)[1, 0])  # -0.0 survives
+
+
+def test_pfm_reads_the_hand_written_layout_bit_exactly(tmp_path):
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((4, 5)).astype(np.float32)
+    a[0, 0], a[2, 3], a[3, 4] = np.inf, -np.inf, np.nan
+    for scale, order in ((b"-1.0", "<f4"), (b"1.0", ">f4")):
+        p = tmp_path / f"h{order[0] == '<'}.pfm"
+        p.write_bytes(b"Pf\n5 4\n" + scale + b"\n" + np.ascontiguousarray(a[::-1]).astype(order).tobytes())
+        b = io.read_pfm(p)
+        assert b.dtype == np.float32
+        assert b.tobytes() == a.tobytes()  # bit-exact, NaN payload and infinities included
 
 
 def test_pfm_big_endian_and_three_channels(tmp_path):
@@ -51,17 +67,19 @@ def test_pfm_big_endian_and_three_channels(tmp_path):
     "content, msg",
     [
         (b"P6\n2 2\n255\n", "not a PFM"),
-        (b"Pf\n2 2\n-1.0\n" + b"\0" * 12, "truncated PFM data"),
-        (b"Pf\n2", "truncated PFM header"),
-        (b"Pf\nx 2\n-1.0\n", "malformed"),
+        (b"", "empty file|not a PFM"),
+        (b"Pf\n2 2\n-1.0\n" + b"\0" * 12, "cannot decode PFM"),
+        (b"Pf\n2", "cannot decode PFM"),
+        (b"Pf\nx 2\n-1.0\n", "cannot decode PFM"),
     ],
 )
-def test_pfm_bad_files(tmp_path, content, msg):
+def test_pfm_bad_files(tmp_path, capfd, content, msg):
     p = tmp_path / "bad.pfm"
     p.write_bytes(content)
     with pytest.raises(io.ImageReadError, match=msg) as e:
         io.read_pfm(p)
     assert str(p) in str(e.value)
+    assert capfd.readouterr().err == ""  # OpenCV's own log lines are kept off stderr
 
 
 # ---------------------------------------------------------------- KITTI PNG
