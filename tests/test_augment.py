@@ -115,8 +115,9 @@ def test_color_jitter_range_and_shared_params():
 
 
 def test_color_jitter_matches_pil():
-    Image = pytest.importorskip("PIL.Image")
-    ImageEnhance = pytest.importorskip("PIL.ImageEnhance")
+    """The ops in the drawn order, each as torchvision applies it to a PIL image."""
+    from PIL import Image, ImageEnhance
+
     im = np.random.default_rng(4).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     b, c, s, h = 1.31, 0.67, 0.23, -0.121
 
