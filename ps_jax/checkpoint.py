@@ -3,20 +3,19 @@
 One rule table maps a state_dict key to a Flax path: dotted names with the
 Sequential/ModuleList indices merged into the preceding name (`stem.0.1.conv.weight`
 -> `stem_0_1/conv/kernel`), `weight` -> `kernel` (LayerNorm: `scale`), and a layout
-transform chosen by tensor rank and by whether the module is a transposed conv.
+transform chosen by tensor rank and by whether the module is a transposed conv (read
+off the model definition).
 Loading is strict: missing, unexpected and mis-shaped tensors are listed together.
 """
 from __future__ import annotations
 
+import functools
 import re
 from typing import Dict, Mapping, Tuple
 
 import numpy as np
+from flax import traverse_util
 
-# Modules that are transposed convolutions (torch weight layout [in, out, k...]).
-_CONV_T = re.compile(
-    r"(resize_layers\.[01]\.weight$|feat_transfer\.conv_up_\d+x\.weight$|^spx_2\.conv1\.conv\.weight$"
-    r"|^spx\.weight$|^hourglass\.conv\d_up\.conv\.weight$)")
 _LN = re.compile(r"(^|\.)(norm|norm1|norm2)\.weight$")
 
 
@@ -56,13 +55,47 @@ def path_to_torch_key(path: Tuple[str, ...]) -> str:
     return ".".join(out)
 
 
+@functools.lru_cache(maxsize=None)
+def transposed_conv_keys() -> frozenset:
+    """torch keys of the kernels that belong to a transposed convolution (torch layout
+    ``[in, out, k...]`` instead of ``[out, in, k...]``).
+
+    Read off the model definition: the model's init is traced (shapes only) and every
+    ``layers.ConvTranspose`` module records its path. Only the widths differ between
+    presets, so the tiny preset stands for all of them.
+    """
+    import flax.linen as nn
+    import jax
+
+    from .config import get_config
+    from .layers import ConvTranspose
+    from .model import init_params
+    from .pru import UpdateBlock
+
+    found = set()
+
+    def record(next_fun, args, kwargs, context):
+        m = context.module
+        if isinstance(m, ConvTranspose):
+            root = m
+            while root.parent is not None and isinstance(root.parent, nn.Module):
+                root = root.parent
+            # init_params nests the update block's params under "update_block"
+            found.add((("update_block",) if isinstance(root, UpdateBlock) else ()) + tuple(m.path))
+        return next_fun(*args, **kwargs)
+
+    with nn.intercept_methods(record):
+        jax.eval_shape(lambda k: init_params(get_config("tiny"), k), jax.random.PRNGKey(0))
+    return frozenset(path_to_torch_key(p + ("kernel",)) for p in found)
+
+
 def _to_flax(key: str, w: np.ndarray) -> np.ndarray:
     if not key.endswith("weight") or w.ndim == 1:
         return w
     if w.ndim == 2:
         return w.T
     spatial = tuple(range(2, w.ndim))
-    if _CONV_T.search(key):
+    if key in transposed_conv_keys():
         return w.transpose(spatial + (0, 1))
     return w.transpose(spatial + (1, 0))
 
@@ -73,29 +106,9 @@ def _to_torch(key: str, w: np.ndarray) -> np.ndarray:
     if w.ndim == 2:
         return w.T
     n = w.ndim - 2
-    if _CONV_T.search(key):
+    if key in transposed_conv_keys():
         return w.transpose((n, n + 1) + tuple(range(n)))
     return w.transpose((n + 1, n) + tuple(range(n)))
-
-
-def flatten(tree: Mapping, prefix=()) -> Dict[Tuple[str, ...], np.ndarray]:
-    out = {}
-    for k, v in tree.items():
-        if isinstance(v, Mapping):
-            out.update(flatten(v, prefix + (k,)))
-        else:
-            out[prefix + (k,)] = v
-    return out
-
-
-def unflatten(flat: Mapping[Tuple[str, ...], np.ndarray]) -> Dict:
-    tree: Dict = {}
-    for path, v in flat.items():
-        node = tree
-        for p in path[:-1]:
-            node = node.setdefault(p, {})
-        node[path[-1]] = v
-    return tree
 
 
 def _shape(s) -> str:
@@ -105,7 +118,7 @@ def _shape(s) -> str:
 def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:
     """torch state_dict (numpy arrays) -> Flax params, strictly against `reference`
     (a param tree or a tree of ShapeDtypeStructs of the target config)."""
-    ref = flatten(reference)
+    ref = traverse_util.flatten_dict(reference)
     ref_keys = {path_to_torch_key(p): p for p in ref}
     missing = [k for k in ref_keys if k not in state]
     unexpected = [k for k in state if k not in ref_keys]
@@ -132,10 +145,10 @@ def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) ->
         if bad:
             lines.append(f"{len(bad)} mis-shaped: " + "; ".join(bad))
         raise CheckpointError("checkpoint does not fit the model: " + " | ".join(lines))
-    return unflatten(out)
+    return traverse_util.unflatten_dict(out)
 
 
 def params_to_state_dict(params: Mapping) -> Dict[str, np.ndarray]:
     """Flax params -> torch state_dict layout (numpy), in the original key names."""
     return {path_to_torch_key(p): np.ascontiguousarray(_to_torch(path_to_torch_key(p), np.asarray(v)))
-            for p, v in flatten(params).items()}
+            for p, v in traverse_util.flatten_dict(params).items()}
