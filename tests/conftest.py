@@ -1,9 +1,10 @@
-"""Shared fixtures: the reference folder (../shared/reference beside the repo root),
-the tiny golden cases and one cached forward per case."""
+"""Shared fixtures: the reference folder (``../shared/reference`` beside the repo root,
+or ``$PS_JAX_REFERENCE``), the tiny golden cases, one cached forward per case, the
+``heavy`` and ``slow`` tiers."""
 from __future__ import annotations
 
 import functools
-import json
+import os
 from pathlib import Path
 
 import jax
@@ -14,8 +15,13 @@ import pytest
 jax.config.update("jax_default_matmul_precision", "highest")
 
 ROOT = Path(__file__).resolve().parents[1]
-REF = ROOT.parent / "shared" / "reference"
+REF = Path(os.environ["PS_JAX_REFERENCE"]).expanduser().resolve() if os.environ.get("PS_JAX_REFERENCE") \
+    else ROOT.parent / "shared" / "reference"
 TINY = REF / "tiny"
+# Under CI a missing reference fails every parity test instead of skipping it.
+IN_CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+# Tests that use these fixtures compile the model (tens of seconds each on a CPU).
+SLOW_FIXTURES = {"tiny_forward", "tiny_params", "tiny_ckpt"}
 
 
 def pytest_addoption(parser):
@@ -24,6 +30,9 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
     if config.getoption("--run-heavy"):
         return
     skip = pytest.mark.skip(reason="heavy case: run with --run-heavy")
@@ -32,10 +41,21 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def require_ref():
-    if not TINY.is_dir():
-        pytest.skip(f"reference folder not found at {REF} (the golden fixtures live in ../shared/reference)")
-    return TINY
+def require_ref(path: Path = TINY) -> Path:
+    """``path`` (a folder or file of the reference) or skip; under CI (``CI=true``) fail."""
+    if not path.exists():
+        msg = (f"reference not found: {path} (the golden fixtures live in ../shared/reference beside "
+               f"the repository root; set PS_JAX_REFERENCE to the folder holding tiny/ to use another place)")
+        if IN_CI:
+            pytest.fail(msg + "; CI requires it", pytrace=False)
+        pytest.skip(msg)
+    return path
+
+
+def subprocess_env(**extra) -> dict:
+    """The environment for a child Python: this checkout's packages first."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return dict(os.environ, PYTHONPATH=path, **extra)
 
 
 @pytest.fixture(scope="session")

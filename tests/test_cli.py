@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 import ps_jax
+from conftest import TINY, require_ref
 from ps_jax import cli
 from ps_jax import io
-
-TINY = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "tiny"
 
 
 # ---------------------------------------------------------------- stand-in model
@@ -389,9 +388,7 @@ def test_eval_empty_root(tmp_path, capsys, fake):
 
 @pytest.fixture(scope="module")
 def tiny_ckpt():
-    if not TINY.is_dir():
-        pytest.skip(f"tiny reference fixtures not found at {TINY} (needs the shared/ folder beside the repo)")
-    return TINY / "promptstereo_tiny.safetensors"
+    return require_ref(TINY / "promptstereo_tiny.safetensors")
 
 
 @pytest.fixture(scope="module")

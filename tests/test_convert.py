@@ -6,16 +6,15 @@ import sys
 
 import numpy as np
 import pytest
+from flax import traverse_util
 
-from conftest import REF, ROOT
+from conftest import REF, ROOT, require_ref, subprocess_env
 from ps_jax import checkpoint as ck
 from ps_jax import convert as cv
 
 
 def manifest(name):
-    path = REF / name
-    if not path.exists():
-        pytest.skip(f"reference manifest not found: {path}")
+    path = require_ref(REF / name)
     rows = [line.split("\t") for line in path.read_text().splitlines() if line.strip()]
     return {k: tuple(int(d) for d in s.split(",")) for k, s, _ in rows}
 
@@ -62,7 +61,7 @@ def test_manifests_convert_with_every_key(name, preset, max_disp):
     back = ck.params_to_state_dict(params)
     assert list(back) and set(back) == set(shapes)
     assert all(np.array_equal(back[k], state[k]) for k in shapes)
-    n = sum(v.size for v in ck.flatten(params).values())
+    n = sum(v.size for v in traverse_util.flatten_dict(params).values())
     assert n == {"vitl": 408_438_379, "small": 30_514_867}[preset]
     assert cv.infer_config(state, max_disp=576).max_disp == 576
 
@@ -112,20 +111,20 @@ def test_dav2_initialisation_bit_exact(tiny_dir):
         cv.init_from_dav2(short, cfg)
 
 
+@pytest.mark.slow  # two converter subprocesses
 def test_orbax_round_trip_and_cli(tiny_dir, tmp_path):
     src = tiny_dir / "promptstereo_tiny.safetensors"
     out = tmp_path / "tiny_orbax"
     r = subprocess.run([sys.executable, str(ROOT / "convert" / "torch_to_flax.py"), str(src), str(out), "--max-disp", "128"],
-                       capture_output=True, text=True)
+                       env=subprocess_env(), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     params, cfg = cv.load_orbax(out)
     assert cfg.max_disp == 128 and cfg.vit.num_heads == 2
     state = cv.read_state_dict(src)
     back = ck.params_to_state_dict(params)
     assert all(np.array_equal(back[k], state[k]) for k in state)
-    # directory -> torch file, through the importable function
-    sys.path.insert(0, str(ROOT / "convert"))
-    import torch_to_flax
+    # directory -> torch file, through the importable function of the package
+    from convert import torch_to_flax
     torch_to_flax.convert(out, tmp_path / "back.safetensors")
     again = cv.read_state_dict(tmp_path / "back.safetensors")
     assert all(np.array_equal(again[k], state[k]) for k in state)
@@ -133,8 +132,9 @@ def test_orbax_round_trip_and_cli(tiny_dir, tmp_path):
     bad = tmp_path / "bad.safetensors"
     from safetensors.numpy import save_file
     save_file({k: v for k, v in state.items() if k != "conf.1.bias"}, str(bad))
-    r = subprocess.run([sys.executable, str(ROOT / "convert" / "torch_to_flax.py"), str(bad), str(tmp_path / "x")],
-                       capture_output=True, text=True)
+    # the same through the module form, from another folder
+    r = subprocess.run([sys.executable, "-m", "convert.torch_to_flax", str(bad), str(tmp_path / "x")],
+                       cwd=tmp_path, env=subprocess_env(), capture_output=True, text=True)
     assert r.returncode == 2 and "conf.1.bias (1,)" in r.stderr and not (tmp_path / "x").exists()
 
 
@@ -160,3 +160,45 @@ def test_custom_width_needs_preset():
     with pytest.raises(ck.CheckpointError, match="embed_dim 48.*pass a preset"):
         cv.infer_config(state)
     assert cv.infer_config(state, preset=cfg) == cfg
+
+
+def test_transposed_conv_set_is_read_off_the_model():
+    from ps_jax import get_config
+    from ps_jax.layers import ConvTranspose
+
+    keys = ck.transposed_conv_keys()
+    ref = cv.reference_shapes(get_config("tiny"))
+    flat = {ck.path_to_torch_key(p): v for p, v in traverse_util.flatten_dict(ref).items()}
+    assert keys <= set(flat) and all(k.endswith(".weight") for k in keys)
+    # the DPT resize layers are square (16 -> 16 and 32 -> 32 channels in the tiny preset)
+    square = {k for k in keys if flat[k].shape[-1] == flat[k].shape[-2]}
+    assert {"fnet.stereo_head.resize_layers.0.weight", "fnet.mono_head.resize_layers.1.weight"} <= square
+    assert ConvTranspose.__name__ == "ConvTranspose" and len(keys) == 12
+
+
+@pytest.mark.parametrize("key, k, s", [("fnet.stereo_head.resize_layers.0.weight", 4, 4),
+                                       ("fnet.stereo_head.resize_layers.1.weight", 2, 2)])
+def test_square_transposed_conv_layout_against_torch(key, k, s, monkeypatch):
+    """A square transposed conv in the conv layout passes every shape check, so the
+    converted kernel is run against torch's conv_transpose2d: right with the layout
+    the model's module type gives, wrong when that key is treated as a plain conv."""
+    torch = pytest.importorskip("torch")
+    from ps_jax.layers import ConvTranspose
+
+    rng = np.random.default_rng(0)
+    c = 8
+    w = rng.standard_normal((c, c, k, k)).astype(np.float32)  # torch [in, out, kh, kw]
+    b = rng.standard_normal(c).astype(np.float32)
+    x = rng.standard_normal((1, 5, 6, c)).astype(np.float32)
+    want = torch.nn.functional.conv_transpose2d(torch.from_numpy(x.transpose(0, 3, 1, 2)), torch.from_numpy(w),
+                                                torch.from_numpy(b), stride=s).numpy().transpose(0, 2, 3, 1)
+
+    def run():
+        kernel = ck._to_flax(key, w)
+        assert kernel.shape == (k, k, c, c)
+        return np.asarray(ConvTranspose(c, k, s).apply({"params": {"kernel": kernel, "bias": b}}, x))
+
+    np.testing.assert_allclose(run(), want, rtol=1e-5, atol=1e-5)
+    keys = ck.transposed_conv_keys()
+    monkeypatch.setattr(ck, "transposed_conv_keys", lambda: keys - {key})
+    assert np.abs(run() - want).max() > 1e-2  # the wrong layout is visible in the numbers
