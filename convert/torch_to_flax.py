@@ -17,10 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
-
-from ps_jax import convert as cv  # noqa: E402
-from ps_jax.checkpoint import CheckpointError  # noqa: E402
+from ps_jax import convert as cv
+from ps_jax.checkpoint import CheckpointError
 
 TORCH_SUFFIXES = (".safetensors", ".pth", ".pt")
 

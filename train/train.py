@@ -14,10 +14,10 @@ import sys
 from pathlib import Path
 
 if __package__ in (None, ""):
-    # run as a script: the repository root must win over this folder (which holds train.py)
+    # run as a script (python train/train.py): this folder would shadow the installed
+    # `train` package with this very file
     _here = Path(__file__).resolve().parent
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
-    sys.path.insert(0, str(_here.parent))
 
 import ast
 import dataclasses
