@@ -92,6 +92,7 @@ def test_strict_errors_name_the_tensor(tiny_dir):
         cv.params_from_state_dict(state, cfg.replace(features=48, feat_dim=(8, 16, 24, 48)))
 
 
+@pytest.mark.slow  # compiles the model's init
 def test_dav2_initialisation_bit_exact(tiny_dir):
     """The 343 tensors upstream copies from the DAv2 checkpoint equal the safetensors."""
     dav2 = cv.read_state_dict(tiny_dir / "depth_anything_v2_tiny.pth")

@@ -1,6 +1,7 @@
 """Batch loader: determinism, exact resume, host sharding, worker processes."""
 
 import numpy as np
+import pytest
 
 from train.data.augment import Augmentor
 from train.data.loader import Loader
@@ -66,6 +67,7 @@ def test_host_sharding_splits_global_batch():
             np.testing.assert_array_equal(np.concatenate([h0[k], h1[k]]), single[t][k])
 
 
+@pytest.mark.slow  # worker processes
 def test_worker_processes_match_in_process():
     ref = take(make(), 4)
     with make(workers=2) as loader:
