@@ -6,8 +6,8 @@ Parameters are split three ways by path:
   ``fnet/mono_head``); no gradient, no optimizer state;
 * gradless: trainable tensors that structurally never receive a gradient (unused
   heads, ``conf_*`` behind the detached disparity, anything behind the forward's
-  stop-gradients). torch's AdamW skips tensors whose ``.grad`` is None, weight decay
-  included, so they are held constant here as well;
+  stop-gradients; declared below). torch's AdamW skips tensors whose ``.grad`` is
+  None, weight decay included, so they are held constant here as well;
 * trainable: the rest, the only leaves that go through ``value_and_grad`` and optax.
 
 The optimizer is torch's ``clip_grad_norm_(1.0)`` followed by ``AdamW`` (decoupled
@@ -18,14 +18,13 @@ weight decay ``p -= lr*wd*p`` plus ``p -= lr*mhat/(sqrt(vhat)+eps)``), which is 
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
 import optax
+from flax import traverse_util
 
-from ps_jax import checkpoint as ck
 from ps_jax.loss import sequence_loss
 from ps_jax.model import forward
 from train.schedule import one_cycle
@@ -78,10 +77,10 @@ def _matches(path: str, prefixes: Sequence[str]) -> bool:
 
 def partition(params, names):
     """Split a nested param dict -> (leaves whose path is in ``names``, the rest)."""
-    flat = ck.flatten(params)
+    flat = traverse_util.flatten_dict(params)
     names = set(names)
-    inside = ck.unflatten({p: v for p, v in flat.items() if _key(p) in names})
-    rest = ck.unflatten({p: v for p, v in flat.items() if _key(p) not in names})
+    inside = traverse_util.unflatten_dict({p: v for p, v in flat.items() if _key(p) in names})
+    rest = traverse_util.unflatten_dict({p: v for p, v in flat.items() if _key(p) not in names})
     return inside, rest
 
 
@@ -89,8 +88,8 @@ def merge(*trees):
     """Union of disjoint nested dicts."""
     flat = {}
     for t in trees:
-        flat.update(ck.flatten(t))
-    return ck.unflatten(flat)
+        flat.update(traverse_util.flatten_dict(t))
+    return traverse_util.unflatten_dict(flat)
 
 
 def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, unroll=False):
@@ -104,56 +103,25 @@ def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, unrol
     return sequence_loss(f32(out["init_disp_up"]), f32(out["disp_up_iters"]), batch["disp"], batch["valid"], md)
 
 
-def _jaxpr_of(p):
-    return p.jaxpr if hasattr(p, "jaxpr") and hasattr(p, "consts") else p
+# Leaves that never receive a gradient, declared from the model definition (and
+# checked against the original's `.grad is None` list in tests/test_train_step.py):
+# behind the forward's stop_gradient (the original runs them under no_grad) ...
+NO_GRAD = ("fnet/pretrained", "fnet/mono_head")
+# ... never used by the training forward (refinenet4 and the coarsest PRU get a single
+# input, the stereo head returns its paths) ...
+UNUSED = ("fnet/stereo_head/scratch/output_conv1", "fnet/stereo_head/scratch/output_conv2_0",
+          "fnet/stereo_head/scratch/output_conv2_2", "fnet/stereo_head/scratch/refinenet4/resConfUnit1",
+          "update_block/stereo_pru_3/resConfUnit1")
+# ... and reached only through the disparity the original detaches at every iteration.
+DETACHED = ("conf_0", "conf_1")
 
 
-def _taint(jaxpr, tainted_in):
-    """Which outputs of ``jaxpr`` depend on the inputs flagged in ``tainted_in``."""
-    t = {v: f for v, f in zip(jaxpr.invars, tainted_in)}
-    dep = lambda v: bool(t.get(v, False)) if not hasattr(v, "val") else False
-    for eqn in jaxpr.eqns:
-        ins = [dep(v) for v in eqn.invars]
-        name, prm = eqn.primitive.name, eqn.params
-        if name == "scan":
-            nc, nk = prm["num_consts"], prm["num_carry"]
-            body = _jaxpr_of(prm["jaxpr"])
-            carry = ins[nc:nc + nk]
-            while True:  # fixpoint: a carry becomes dependent after some iterations
-                out = _taint(body, ins[:nc] + carry + ins[nc + nk:])
-                new = [a or b for a, b in zip(carry, out[:nk])]
-                if new == carry:
-                    break
-                carry = new
-            outs = carry + out[nk:]
-        elif name == "cond":
-            branches = [_taint(_jaxpr_of(b), ins[1:]) for b in prm["branches"]]
-            outs = [ins[0] or any(col) for col in zip(*branches)]
-        else:
-            subs = [_jaxpr_of(prm[k]) for k in ("jaxpr", "call_jaxpr", "fun_jaxpr") if k in prm]
-            if name != "while" and len(subs) == 1 and len(subs[0].invars) == len(ins):
-                outs = _taint(subs[0], ins)  # pjit, remat, custom_jvp/vjp: same inputs
-            else:  # anything else: conservatively depends on all of its inputs
-                outs = [any(ins)] * len(eqn.outvars)
-        for v, f in zip(eqn.outvars, outs):
-            t[v] = f
-    return [dep(v) for v in jaxpr.outvars]
-
-
-@functools.lru_cache(maxsize=None)
-def _gradless_cached(cfg, stop_disp_grad):
-    params = _abstract_params(cfg)
-    img = jax.ShapeDtypeStruct((1, 64, 128, 3), jnp.float32)
-    mp = jax.ShapeDtypeStruct((1, 64, 128), jnp.float32)
-    batch = {"left": img, "right": img, "disp": mp, "valid": mp}
-    # two iterations: enough for every cross-iteration path of the scan
-    grad = jax.grad(lambda p, b: loss_fn(p, cfg, b, 2, stop_disp_grad)[0])
-    jaxpr = jax.make_jaxpr(grad)(params, batch).jaxpr
-    deps = _taint(jaxpr, [True] * len(jaxpr.invars))
-    paths = [_key(tuple(getattr(k, "key", k) for k in kp)) for kp, _ in
-             jax.tree_util.tree_flatten_with_path(params)[0]]
-    # a gradient that depends on no input (params or data) is a structural zero
-    return frozenset(p for p, d in zip(paths, deps) if not d)
+def gradless_paths(cfg, stop_disp_grad=True, freeze=()):
+    """Paths ('a/b/kernel') of non-frozen leaves of ``cfg``'s model that never receive
+    a gradient: NO_GRAD, UNUSED, and DETACHED when ``stop_disp_grad``."""
+    prefixes = NO_GRAD + UNUSED + (DETACHED if stop_disp_grad else ())
+    paths = map(_key, traverse_util.flatten_dict(_abstract_params(cfg)))
+    return frozenset(p for p in paths if _matches(p, prefixes) and not _matches(p, freeze))
 
 
 def _abstract_params(cfg):
@@ -161,21 +129,11 @@ def _abstract_params(cfg):
     return reference_shapes(cfg)
 
 
-def gradless_paths(cfg, stop_disp_grad=True, freeze=()):
-    """Paths ('a/b/kernel') of non-frozen leaves that never receive a gradient.
-
-    Found by tracing the gradient (no compute) and keeping the outputs that depend on
-    no input (params or data); a few seconds, cached per (cfg, stop_disp_grad).
-    """
-    cfg = cfg.replace(dtype="float32", remat=False)
-    dead = _gradless_cached(cfg, bool(stop_disp_grad))
-    return frozenset(p for p in dead if not _matches(p, freeze))
-
-
 def trainable_paths(params, cfg, sc: StepConfig):
     """Paths of the leaves optimised under ``sc`` (not frozen, not gradless)."""
     dead = gradless_paths(cfg, sc.stop_disp_grad, sc.freeze)
-    return frozenset(p for p in map(_key, ck.flatten(params)) if not _matches(p, sc.freeze) and p not in dead)
+    return frozenset(p for p in map(_key, traverse_util.flatten_dict(params))
+                     if not _matches(p, sc.freeze) and p not in dead)
 
 
 def _torch_clip(max_norm):
