@@ -6,7 +6,6 @@ cases share one compiled step and the train.py runs share a persistent XLA cache
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -21,32 +20,38 @@ import numpy as np
 import optax
 import pytest
 
+from flax import traverse_util
+
 from ps_jax import checkpoint as ck
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT.parent / "shared" / "reference" / "tiny"
+from conftest import ROOT, TINY, nhwc, rel_err, require_ref, subprocess_env
+
 LR = 2e-4
 
 
 def _fixture():
-    if not (TINY / "case_train_64x128_b2.npz").is_file() or not (TINY / "promptstereo_tiny.safetensors").is_file():
-        pytest.skip(f"training fixture not found in {TINY} (promptstereo_tiny.safetensors, case_train_64x128_b2.npz)")
     from ps_jax import convert
 
-    state = convert.read_state_dict(TINY / "promptstereo_tiny.safetensors")
+    state = convert.read_state_dict(require_ref(TINY / "promptstereo_tiny.safetensors"))
     cfg = convert.infer_config(state)
-    return convert.params_from_state_dict(state, cfg), cfg, state, dict(np.load(TINY / "case_train_64x128_b2.npz"))
+    z = dict(np.load(require_ref(TINY / "case_train_64x128_b2.npz")))
+    return convert.params_from_state_dict(state, cfg), cfg, state, z
 
 
 def _batch(z):
-    nhwc = lambda x: np.asarray(x).transpose(0, 2, 3, 1)
     return {"left": nhwc(z["left"]), "right": nhwc(z["right"]),
             "disp": nhwc(z["gt_disp"])[..., 0], "valid": nhwc(z["valid"])[..., 0]}
 
 
-def _rel(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30))
+def _adamw_first_step(p, g, sc):
+    """torch's AdamW at step 1 on the clipped gradient g, in float64 numpy."""
+    p, g = np.asarray(p, np.float64), np.asarray(g, np.float64)
+    m, v = (1 - sc.b1) * g, (1 - sc.b2) * g * g
+    return p * (1 - sc.lr * sc.weight_decay) - sc.lr / (1 - sc.b1) * m / (np.sqrt(v) / np.sqrt(1 - sc.b2) + sc.eps)
+
+
+# Each step program compiles for 1-2 minutes on a 2-core CPU: every test but the
+# declared-list check is in the slow tier.
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +66,7 @@ def golden():
                            step=jax.jit(make_step(cfg, sc)))
 
 
+@pytest.mark.slow
 def test_one_step_matches_original(golden):
     from train.step import make_optimizer, merge
 
@@ -72,12 +78,12 @@ def test_one_step_matches_original(golden):
     assert set(ck.params_to_state_dict(state.params)) == {k[5:] for k in z if k.startswith("grad/")}
 
     new, m = golden.step(state, const, _batch(z))
-    assert _rel(m["loss"], z["loss"]) < 1e-4
-    assert _rel(m["terms"], z["loss_terms"]) < 1e-4
+    assert rel_err(m["loss"], z["loss"]) < 1e-4
+    assert rel_err(m["terms"], z["loss_terms"]) < 1e-4
     for ours, ref in (("epe", "metric_EPE"), ("1px", "metric_1px"), ("3px", "metric_3px"), ("5px", "metric_5px")):
-        assert _rel(m[ours], z[ref]) < 1e-4, ours
+        assert rel_err(m[ours], z[ref]) < 1e-4, ours
     # float32 gradients differ from the fixture near a leaky-ReLU kink of the hourglass: 1e-3
-    assert _rel(m["grad_norm"], z["grad_total_norm"]) < 1e-3
+    assert rel_err(m["grad_norm"], z["grad_total_norm"]) < 1e-3
 
     after = {k[len("after_step/"):]: v for k, v in z.items() if k.startswith("after_step/")}
     assert len(after) == 21
@@ -88,40 +94,70 @@ def test_one_step_matches_original(golden):
     upd, _ = opt.update(grads, opt.init(state.params), state.params)
     stepped = ck.params_to_state_dict(merge(optax.apply_updates(state.params, upd), const))
     for k, ref in after.items():
-        assert _rel(stepped[k], ref) < 1e-4, k
-    # (2) the whole step with our own gradients; the 3 untouched tensors stay bit-equal
+        assert rel_err(stepped[k], ref) < 1e-4, k
+    # (2) the whole step with our own gradients. Adam's first moment after one step is
+    # (1 - b1) * our clipped gradient, so that gradient is read back from the state ...
+    mu = ck.params_to_state_dict(optax.tree_utils.tree_get(new.opt_state, "mu"))
+    nu = ck.params_to_state_dict(optax.tree_utils.tree_get(new.opt_state, "nu"))
+    g = {k: np.asarray(v, np.float64) / (1 - sc.b1) for k, v in mu.items()}
+    for k in g:
+        np.testing.assert_allclose(nu[k], (1 - sc.b2) * g[k] ** 2, rtol=1e-5, atol=1e-30, err_msg=k)
+    # ... it is the original's clipped gradient (the well-determined heads exactly) ...
+    ref_g = {k: z["grad/" + k] / (float(z["grad_total_norm"]) + 1e-6) for k in g}
+    flat, ref = (np.concatenate([d[k].ravel() for k in sorted(g)]) for d in (g, ref_g))
+    assert flat @ ref / (np.linalg.norm(flat) * np.linalg.norm(ref)) > 0.9999
+    assert abs(np.linalg.norm(flat) - np.linalg.norm(ref)) < 1e-3 * np.linalg.norm(ref)
+    raw = float(m["grad_norm"]) + 1e-6  # undo our clip: our raw gradient
+    for k in ("classifier.weight", "spx.weight", "spx.bias", "update_block.mask.2.weight"):
+        assert rel_err(g[k] * raw, z["grad/" + k]) < 1e-4, k
+    # ... and every parameter moved exactly as an independent AdamW from that gradient says
+    before = ck.params_to_state_dict(state.params)
     ours = ck.params_to_state_dict(merge(new.params, const))
+    for k, gk in g.items():
+        want = _adamw_first_step(before[k], gk, sc)
+        tol = 1e-4 * LR + 2 * np.spacing(np.abs(want).astype(np.float32))
+        bad = np.abs(ours[k] - want) > tol
+        assert not bad.any(), f"{k}: {int(bad.sum())} elements off, worst {np.abs(ours[k] - want).max():.3g}"
+    # against torch's step: the 3 untouched tensors stay bit-equal; elements that moved
+    # differently (their gradients differ: sign flips of near-zero gradients on the far
+    # side of the hourglass kink, or gradients small enough for eps to shape the step)
+    # are rare
     for k, ref in after.items():
         if np.array_equal(ref, torch_state[k]):
             assert np.array_equal(ours[k], torch_state[k]), k
             continue
-        # AdamW's first step is ~lr*sign(g): a gradient sign flipped by the kink moves an
-        # element by at most 2*lr; those are rare
-        err = np.abs(ours[k] - ref)
-        assert err.max() <= 2.05 * LR, k
-        assert np.mean(err > 1e-4 * np.abs(ref).max()) < 0.01, k
+        off = np.abs(ours[k] - ref) > 1e-4 * np.abs(ref).max()
+        assert np.mean(off) < 0.01, (k, float(np.mean(off)))
     assert sum(not np.array_equal(ref, torch_state[k]) for k, ref in after.items()) == 18
 
 
 def _split_like(tree, like):
     from train.step import partition
 
-    names = {"/".join(p) for p in ck.flatten(like)}
+    names = {"/".join(p) for p in traverse_util.flatten_dict(like)}
     return partition(tree, names)
 
 
-def test_gradless_follows_stop_disp_grad():
+def test_declared_gradless_match_the_original():
+    """The declared gradless leaves are exactly the original's `.grad is None` tensors
+    (conf behind the detached disparity, 14 unused), and conf trains once the
+    disparity is not detached."""
     from ps_jax import get_config
-    from train.step import gradless_paths
+    from train.step import ORIGINAL_FREEZE, gradless_paths
 
+    z = np.load(require_ref(TINY / "case_train_64x128_b2.npz"))
     cfg = get_config("tiny")
-    with_stop = gradless_paths(cfg, True, freeze=("fnet/pretrained", "fnet/mono_head"))
-    without = gradless_paths(cfg, False, freeze=("fnet/pretrained", "fnet/mono_head"))
+    with_stop = gradless_paths(cfg, True, freeze=ORIGINAL_FREEZE)
+    without = gradless_paths(cfg, False, freeze=ORIGINAL_FREEZE)
+    assert {ck.path_to_torch_key(tuple(p.split("/"))) for p in with_stop} == set(map(str, z["grad_no_grad_keys"]))
     conf = {p for p in with_stop if p.startswith("conf_")}
-    assert len(conf) == 3 and not conf & without  # conf trains once the disparity is not detached
-    assert len(with_stop) == 17 and len(without) == 14
+    assert len(conf) == 3 and with_stop - conf == without
+    # without freezing, the backbone and mono head stay held: the forward stops their gradient
+    assert gradless_paths(cfg, True) >= with_stop | {p for p in gradless_paths(cfg, True) if p.startswith("fnet/pretrained/")}
+    assert any(p.startswith("fnet/mono_head/") for p in gradless_paths(cfg, True))
 
 
+@pytest.mark.slow
 def test_few_steps_reduce_loss(golden):
     from train.data.synthetic import SyntheticStereo
 
@@ -141,7 +177,7 @@ def test_few_steps_reduce_loss(golden):
 
 _MULTI = textwrap.dedent("""
     import json, sys, time
-    import jax, numpy as np
+    import jax, numpy as np, optax
     from ps_jax import get_config
     from ps_jax.model import init_params
     from train import parallel
@@ -163,32 +199,50 @@ _MULTI = textwrap.dedent("""
         fn, ssh, csh = parallel.compile_step(make_step(cfg, sc), mesh, state, const, fsdp if n > 1 else None)
         state, const = parallel.put(state, ssh), parallel.put(const, csh)
         state, m = fn(state, const, parallel.shard_batch(batch, mesh))
-        out[n] = (float(m["loss"]), jax.device_get(state.params))
+        out[n] = (float(m["loss"]), jax.device_get(state.params),
+                  jax.device_get(optax.tree_utils.tree_get(state.opt_state, "mu")))
         print(n, "devices:", round(time.time() - t, 1), "s", file=sys.stderr, flush=True)
     l1, l8 = out[1][0], out[8][0]
     p0 = jax.tree_util.tree_leaves(init_state(params, cfg, sc)[0].params)
     a = jax.tree_util.tree_leaves(out[1][1]); b = jax.tree_util.tree_leaves(out[8][1])
-    # AdamW's first step is ~lr*sign(g): compare the updates as a whole, and element-wise in units of lr
-    du = np.sqrt(sum(float(np.sum((x - y).astype(np.float64) ** 2)) for x, y in zip(a, b)))
-    un = np.sqrt(sum(float(np.sum((x - z).astype(np.float64) ** 2)) for x, z in zip(a, p0)))
-    worst = max(float(np.abs(x - y).max()) for x, y in zip(a, b)) / sc.lr
-    flips = sum(int(np.sum(np.abs(x - y) > 0.01 * sc.lr)) for x, y in zip(a, b))
+    # each run's clipped gradient, read back from Adam's first moment (1 - b1) * g
+    g1, g8 = ([np.asarray(x, np.float64) / (1 - sc.b1) for x in jax.tree_util.tree_leaves(out[n][2])] for n in (1, 8))
+    gmax = max(float(np.abs(x).max()) for x in g1)
+    grad_diff = max(float(np.abs(x - y).max()) for x, y in zip(g1, g8)) / gmax
+    # an independent AdamW first step from each run's own gradient gives its parameters
+    def adamw(p, g):
+        p = np.asarray(p, np.float64)
+        return p * (1 - sc.lr * sc.weight_decay) - sc.lr * g / (np.abs(g) + sc.eps)
+    adam_off = 0
+    for n, gs in ((1, g1), (8, g8)):
+        for p, g, q in zip(p0, gs, jax.tree_util.tree_leaves(out[n][1])):
+            adam_off += int(np.sum(np.abs(q - adamw(p, g)) > 1e-4 * sc.lr + 2 * np.spacing(np.abs(q))))
+    # elements where the two runs moved differently: their gradients differ in sign, or
+    # are so small that eps shapes the step (lr * g / (|g| + eps))
+    off = [np.abs(x - y) > 0.01 * sc.lr for x, y in zip(a, b)]
+    flips = sum(int(o.sum()) for o in off)
+    unexplained = sum(int(np.sum(o & (np.sign(x) == np.sign(y)) & (np.minimum(np.abs(x), np.abs(y)) >= 1e3 * sc.eps)))
+                      for x, y, o in zip(g1, g8, off))
     n = sum(x.size for x in a)
-    print(json.dumps({"loss1": l1, "loss8": l8, "update_rel": du / un, "max_diff_in_lr": worst,
-                      "elements_off_by_1pct_lr": flips, "elements": n}))
+    print(json.dumps({"loss1": l1, "loss8": l8, "grad_diff_rel": grad_diff, "adamw_elements_off": adam_off,
+                      "elements_off_by_1pct_lr": flips, "off_with_same_sign": unexplained, "elements": n}))
 """)
 
 
+@pytest.mark.slow
 def test_one_vs_eight_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8", PYTHONPATH=str(ROOT))
-    r = subprocess.run([sys.executable, "-c", _MULTI], env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=8")
+    r = subprocess.run([sys.executable, "-c", _MULTI], env=env, cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     print("1 vs 8 devices:", res)
     assert abs(res["loss1"] - res["loss8"]) <= 1e-5 * abs(res["loss1"])
-    # measured: equal losses; 0.13 % of the elements (near-zero gradients whose sign the
-    # other reduction order flips) move by up to 2*lr, every other one agrees
-    assert res["max_diff_in_lr"] <= 2.05
+    # measured: equal losses; gradients equal to 1.4e-3 of their largest element (near-kink
+    # elements under another reduction order); 0.13 % of the elements move differently,
+    # each one a gradient whose sign the other order flips or one small enough for eps
+    assert res["grad_diff_rel"] < 5e-3
+    assert res["adamw_elements_off"] == 0
+    assert res["off_with_same_sign"] == 0
     assert res["elements_off_by_1pct_lr"] <= 5e-3 * res["elements"]
 
 
@@ -223,10 +277,11 @@ def _wait(p, ready, what, timeout=600):
     assert ready(), f"timed out waiting for {what}"
 
 
+@pytest.mark.slow
 def test_sigkill_sigterm_and_resume(tmp_path):
     # every run is the same program: the first compiles, the others load it from this cache
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    env = subprocess_env(JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
+                         JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
     steps = 16
     ref = tmp_path / "ref"
     r = subprocess.run(_train_cmd(ref, steps), env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
