@@ -3,8 +3,9 @@
 ``python -m train.ablate [--steps 300] [--rows convgru full ...]``
 
 Each row is a config variant of one model (`ps_jax.config.ABLATIONS`) at the tiny
-width, trained from scratch with the tiny-synthetic recipe for the same number of
-steps on the built-in synthetic scenes, then scored on held-out synthetic pairs and
+width, started from the same Depth Anything V2-style checkpoint (the ViT and mono head
+of the package's default weights, frozen as in the original) and trained with the
+tiny-synthetic recipe for the same number of steps on the built-in synthetic scenes, then scored on held-out synthetic pairs and
 on the Middlebury Motorcycle pair (scikit-image's copy, every ground-truth pixel).
 One JSON line per row goes to `--out`; a markdown table is printed at the end. A
 row already in `--out` with the same budget is reused, so an interrupted run
@@ -26,16 +27,36 @@ ROWS = ("convgru", "pru-noprompt", "pru-motion", "pru-prompts", "full", "pru-ran
 
 def _budget(a) -> dict:
     return dict(steps=a.steps, crop=list(a.crop), batch=a.batch, train_iters=a.train_iters,
-                eval_iters=a.eval_iters, val_pairs=a.val_pairs, seed=a.seed)
+                eval_iters=a.eval_iters, val_pairs=a.val_pairs, seed=a.seed, init="dav2-from-default")
+
+
+def dav2_start(runs: Path) -> Path:
+    """The shared starting point: the ViT and mono head of the package's default weights
+    written as a Depth Anything V2 checkpoint, so that every variant starts as the
+    original training does (DAv2 init; `pru_init` decides whether the PRU copies the
+    mono head's refinement blocks) and no variant pays a compiled random init."""
+    from safetensors.numpy import save_file
+    from ps_jax import api, convert
+
+    out = runs / "dav2_from_default.safetensors"
+    if not out.is_file():
+        state = convert.read_state_dict(api._default_weights())
+        dav2 = {("depth_head." + k[len("fnet.mono_head."):]) if k.startswith("fnet.mono_head.") else k[len("fnet."):]: v
+                for k, v in state.items() if k.startswith(("fnet.pretrained.", "fnet.mono_head."))}
+        runs.mkdir(parents=True, exist_ok=True)
+        save_file(dav2, str(out), metadata={"format": "pt"})
+    return out
 
 
 def train_row(row: str, a) -> Path:
     from train.configs.tiny_synthetic import CONFIG
     from train.train import run
 
+    start = dav2_start(Path(a.runs))
     runs = Path(a.runs) / row
     tc = dataclasses.replace(
-        CONFIG, name=f"ablate-{row}", preset="tiny" if row == "full" else f"tiny-{row}",
+        CONFIG, name=f"ablate-{row}", preset="tiny" if row == "full" else f"tiny-{row}", init=str(start),
+        freeze=("fnet/pretrained", "fnet/mono_head"),
         total_steps=a.steps, crop=tuple(a.crop), batch=a.batch, train_iters=a.train_iters, seed=a.seed,
         val_every=a.steps, val_synthetic=0, ckpt_every=a.steps, keep=1, tensorboard=False,
         ckpt_dir=str(runs / "checkpoints"), log_dir=str(runs), export=str(runs / "final.safetensors"))
