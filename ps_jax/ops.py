@@ -31,8 +31,8 @@ def _pairs(p, n):
 def accumulation(x):
     """`preferred_element_type` of a product with operand `x`: float32 accumulation
     for low-precision (bfloat16) operands, the result then rounded back to x's dtype;
-    None for float32, which leaves the float32 program exactly as it was."""
-    return None if x.dtype == jnp.float32 else jnp.float32
+    None for float32 and float64, which leaves those programs exactly as they were."""
+    return None if jnp.finfo(x.dtype).bits >= 32 else jnp.float32
 
 
 def einsum(spec, a, b):
