@@ -177,9 +177,9 @@ def resize_bilinear_ac(x, out_h: int, out_w: int):
     if (h, w) == (out_h, out_w):
         return x
     dt = x.dtype
-    x = x.astype(jnp.float32)  # bfloat16 interpolation weights would keep 3 digits
-    mh = jnp.asarray(_linear_ac_matrix(out_h, h), jnp.float32)
-    mw = jnp.asarray(_linear_ac_matrix(out_w, w), jnp.float32)
+    x = at_least_f32(x)  # bfloat16 interpolation weights would keep 3 digits
+    mh = jnp.asarray(_linear_ac_matrix(out_h, h), x.dtype)
+    mw = jnp.asarray(_linear_ac_matrix(out_w, w), x.dtype)
     y = jnp.einsum("oh,bhwc->bowc", mh, x, precision=HIGHEST)
     return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST).astype(dt)
 

@@ -10,9 +10,12 @@ import pytest
 from ps_jax.config import PRESETS, ViTConfig
 from ps_jax.model import forward, init_params
 
-EPS = 1e-5  # central-difference step (float64: truncation ~eps^2, rounding ~1e-16/eps)
+# The disparity chain is piecewise smooth (the lookup's linear taps, the median): a
+# step of 1e-3..1e-4 crosses kinks (measured 1e-4..2e-3 relative off); 1e-6 lands
+# within 1e-8..5e-7 relative of autodiff, float64 rounding of the ~1e2 loss included.
+EPS = 1e-6
 RTOL = 1e-5  # |autodiff - FD| <= RTOL * |FD| + ATOL
-ATOL = 1e-8
+ATOL = 1e-7
 ITERS = 3
 
 # (param path, index): one per part of the model the disparity chain runs through.
