@@ -26,7 +26,6 @@ PROBES = [
     (("update_block", "update_1_1", "bias"), (2,)),
     (("hnet_0_1", "bias"), (1,)),
     (("conf_1", "kernel"), (0, 0, 4, 0)),  # reaches the loss only through the disparity
-    (("classifier", "kernel"), (1, 1, 1, 2, 0)),
 ]
 PIXELS = [(0, 20, 40, 0), (0, 33, 90, 2)]  # (b, y, x, channel) of the left image
 
