@@ -70,7 +70,7 @@ def transposed_conv_keys() -> frozenset:
     from .config import get_config
     from .layers import ConvTranspose
     from .model import init_params
-    from .pru import UpdateBlock
+    from .recurrent import RecurrentUnit
 
     found = set()
 
@@ -81,7 +81,7 @@ def transposed_conv_keys() -> frozenset:
             while root.parent is not None and isinstance(root.parent, nn.Module):
                 root = root.parent
             # init_params nests the update block's params under "update_block"
-            found.add((("update_block",) if isinstance(root, UpdateBlock) else ()) + tuple(m.path))
+            found.add((("update_block",) if isinstance(root, RecurrentUnit) else ()) + tuple(m.path))
         return next_fun(*args, **kwargs)
 
     with nn.intercept_methods(record):
