@@ -13,6 +13,7 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import jax
 import numpy as np
+from flax import traverse_util
 
 from . import checkpoint as ck
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
@@ -216,7 +217,7 @@ def reference_shapes(cfg: PromptStereoConfig):
 def torch_shapes(cfg: PromptStereoConfig) -> Dict[str, Tuple[int, ...]]:
     """{torch state_dict key: torch-layout shape} of `cfg` (no compute)."""
     out = {}
-    for path, s in ck.flatten(reference_shapes(cfg)).items():
+    for path, s in traverse_util.flatten_dict(reference_shapes(cfg)).items():
         key = ck.path_to_torch_key(path)
         out[key] = tuple(ck._to_torch(key, np.broadcast_to(np.float32(0), s.shape)).shape)
     return out
@@ -323,7 +324,7 @@ def params_sha256(params) -> str:
     """sha256 over every leaf in sorted path order: path, dtype, shape, then the bytes (C order)."""
     import hashlib
     h = hashlib.sha256()
-    for path, v in sorted(ck.flatten(params).items()):
+    for path, v in sorted(traverse_util.flatten_dict(params).items()):
         a = np.ascontiguousarray(np.asarray(v))
         h.update(f"{'/'.join(path)}|{a.dtype.str}|{a.shape}\n".encode())
         h.update(memoryview(a).cast("B"))
@@ -357,7 +358,7 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
     directory = Path(directory).resolve()
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise FileExistsError(f"output directory is not empty: {directory}")
-    check_finite({"/".join(p): np.asarray(v) for p, v in ck.flatten(params).items()}, "params to save")
+    check_finite({"/".join(p): np.asarray(v) for p, v in traverse_util.flatten_dict(params).items()}, "params to save")
     directory.parent.mkdir(parents=True, exist_ok=True)
     psio.clean_stale_tmp(directory)
     tmp = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
@@ -387,7 +388,7 @@ def _stored_shapes(params_dir: Path) -> Dict[Tuple[str, ...], tuple]:
     tree = getattr(getattr(meta, "item_metadata", meta), "tree", None)
     if tree is None:
         tree = getattr(meta, "item_metadata", meta)
-    return {p: tuple(v.shape) for p, v in ck.flatten(tree).items()}
+    return {p: tuple(v.shape) for p, v in traverse_util.flatten_dict(tree).items()}
 
 
 def validate_config(cfg: PromptStereoConfig, shapes: Mapping[Tuple[str, ...], tuple], source) -> None:
@@ -416,7 +417,7 @@ def validate_config(cfg: PromptStereoConfig, shapes: Mapping[Tuple[str, ...], tu
     problems += [f"{f}={a} but the stored arrays give {b}" for f, a, b in pairs if a != b]
     if not problems:
         try:
-            ref = {p: tuple(x.shape) for p, x in ck.flatten(reference_shapes(cfg)).items()}
+            ref = {p: tuple(x.shape) for p, x in traverse_util.flatten_dict(reference_shapes(cfg)).items()}
         except ValueError as e:  # the config itself is invalid (PromptStereoConfig's own checks)
             raise ck.CheckpointError(f"{source}: {e}") from None
         missing = sorted(set(ref) - set(shapes))

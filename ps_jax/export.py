@@ -37,13 +37,14 @@ EXPORTED, WEIGHTS, META = "exported.bin", "weights.safetensors", "meta.json"
 
 def flat_weights(params) -> Dict[str, np.ndarray]:
     """Nested param dict -> {"a/b/kernel": float32 array}."""
-    from .checkpoint import flatten
-    return {"/".join(p): np.ascontiguousarray(np.asarray(v, np.float32)) for p, v in flatten(params).items()}
+    from flax import traverse_util
+    return {"/".join(p): np.ascontiguousarray(np.asarray(v, np.float32))
+            for p, v in traverse_util.flatten_dict(params).items()}
 
 
 def _nest(flat: Dict[str, jax.Array]):
-    from .checkpoint import unflatten
-    return unflatten({tuple(k.split("/")): v for k, v in flat.items()})
+    from flax import traverse_util
+    return traverse_util.unflatten_dict({tuple(k.split("/")): v for k, v in flat.items()})
 
 
 def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32,

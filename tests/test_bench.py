@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import traverse_util
 import pytest
 
 from ps_jax import bench
@@ -22,7 +23,7 @@ def tiny():
 
 def test_random_params_fit_the_model(tiny):
     params, cfg = tiny
-    flat, ref = ck.flatten(params), ck.flatten(convert.reference_shapes(cfg))
+    flat, ref = traverse_util.flatten_dict(params), traverse_util.flatten_dict(convert.reference_shapes(cfg))
     assert set(flat) == set(ref) and all(flat[k].shape == ref[k].shape for k in ref)
     assert all(np.all(np.isfinite(v)) and np.any(v != 0) for k, v in flat.items() if k[-1] != "bias")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from flax import traverse_util
 import pytest
 
 from ps_jax import checkpoint as ck
@@ -54,6 +55,6 @@ def test_dav2_conversion_is_fast_and_fresh(tiny_dir):
 def test_torch_shapes_match_reference_tree():
     cfg = get_config("tiny")
     shapes = cv.torch_shapes(cfg)
-    ref = ck.flatten(cv.reference_shapes(cfg))
+    ref = traverse_util.flatten_dict(cv.reference_shapes(cfg))
     assert len(shapes) == len(ref) == 486
     assert shapes["classifier.weight"] == (1, 4, 3, 3, 3)
