@@ -140,10 +140,10 @@ def test_bad_ground_truth_stops_before_the_model_or_is_skipped(tmp_path):
     argv = ["infer", tmp_path / "in", "--gt", tmp_path / "gt", "--out", out, "--format", "pfm", "--color", "none"]
     rc, _, err, calls = run_cli(tmp_path, *argv)
     assert rc == 2 and calls == [] and not out.exists()
-    one_error_line(err, "truncated PFM data", tmp_path / "gt" / "B.pfm")
+    one_error_line(err, "cannot decode PFM", tmp_path / "gt" / "B.pfm")
     rc, stdout, err, calls = run_cli(tmp_path, *argv, "--skip-bad")
     assert rc == 3
-    assert f"ps-jax: skipped B: truncated PFM data" in err and str(tmp_path / "gt" / "B.pfm") in err
+    assert f"ps-jax: skipped B: cannot decode PFM" in err and str(tmp_path / "gt" / "B.pfm") in err
     assert "1 skipped, 0 with a non-finite prediction (exit code 3)" in err
     assert tree(out) == ["A.pfm", "A_error.png", "C.pfm", "C_error.png"]
     assert "wrote 4 files for 2 of 3 pair(s)" in stdout
