@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from . import ops
 from .layers import Conv
-from .prompts import PromptEncoder, motion_cue, structure_cue
+from .prompts import motion_cue, structure_cue
 from .recurrent import RecurrentUnit, UnitInputs
 
 LEVELS = 3
@@ -42,10 +42,7 @@ class ConvGRUUnit(RecurrentUnit):
 
     def setup(self):
         f = self.features
-        self.setup_heads()
-        if self.structure_prompt:
-            self.structure_encoder = PromptEncoder(f // 2, f - 1)
-        self.motion_encoder = PromptEncoder(f // 2, f - 1)
+        self.setup_shared(self.structure_prompt)
         self.context_zqr = [Conv(3 * f, 3, padding=1) for _ in range(LEVELS)]
         self.gru = [ConvGRU() for _ in range(LEVELS)]
 

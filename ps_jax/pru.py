@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from . import ops
 from .layers import BasicConv, Conv, ResidualConvUnit
-from .prompts import PromptEncoder, motion_cue, structure_cue
+from .prompts import motion_cue, structure_cue
 from .recurrent import RecurrentUnit, UnitInputs
 
 
@@ -55,10 +55,7 @@ class PRUUnit(RecurrentUnit):
 
     def setup(self):
         f = self.features
-        self.setup_heads()
-        if self.structure_prompt:
-            self.structure_encoder = PromptEncoder(f // 2, f - 1)
-        self.motion_encoder = PromptEncoder(f // 2, f - 1)
+        self.setup_shared(self.structure_prompt)
         self.update = [[BasicConv(f, 3, 1, 1), Conv(f, 1)] for _ in range(4)]
         prompts = (("Structure",) if self.structure_prompt else ()) + (("Motion",) if self.motion_prompt else ())
         self.stereo_pru = [PRU(prompts if i == 0 else (), self.prompt_block) for i in range(4)]

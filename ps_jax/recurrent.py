@@ -23,6 +23,7 @@ import jax.numpy as jnp
 
 from .cost_volume import CostVolume
 from .layers import Conv
+from .prompts import PromptEncoder
 from .upsample import convex_upsample
 
 
@@ -50,15 +51,21 @@ class DispHead(nn.Module):
 
 
 class RecurrentUnit(nn.Module):
-    """Base of the units: the delta and mask heads every unit shares
-    (`disp_head`, `mask_0`, `mask_2`; torch `disp_head.*`, `mask.0/2.*`)."""
+    """Base of the units: the cue encoders and the delta and mask heads every unit
+    shares (`structure_encoder`, `motion_encoder`, `disp_head`, `mask_0`, `mask_2`)."""
 
     features: int
     mask_channels: int = 144
 
-    def setup_heads(self):
+    def setup_shared(self, structure_prompt: bool):
+        """The layers every unit has: the cue encoders (the structure one only with
+        `structure_prompt`) and the delta and mask heads."""
+        f = self.features
+        if structure_prompt:
+            self.structure_encoder = PromptEncoder(f // 2, f - 1)
+        self.motion_encoder = PromptEncoder(f // 2, f - 1)
         self.disp_head = DispHead()
-        self.mask_0 = Conv(self.features, 3, padding=1)
+        self.mask_0 = Conv(f, 3, padding=1)
         self.mask_2 = Conv(self.mask_channels, 1)
 
     def mask(self, state):

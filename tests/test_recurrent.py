@@ -42,21 +42,10 @@ def _flat(p):
 
 @functools.lru_cache(maxsize=None)
 def _params(name, seed=0):
-    """Random weights of the right shapes (no compiled init: these tests are about the
-    forward); kernels uniform in +-1/sqrt(fan_in) like PyTorch's default."""
-    cfg = _micro(name)
-    shapes = traverse_util.flatten_dict(jax.eval_shape(lambda: init_params(cfg, jax.random.PRNGKey(0))))
-    rng = np.random.default_rng(seed)
-    out = {}
-    for path, s in sorted(shapes.items()):
-        if path[-1] == "kernel":
-            b = 1 / np.sqrt(np.prod(s.shape[:-1]))
-            out[path] = rng.uniform(-b, b, s.shape).astype(np.float32)
-        elif path[-1] == "scale" or path[-1] == "gamma":
-            out[path] = np.ones(s.shape, np.float32)
-        else:
-            out[path] = (0.02 * rng.standard_normal(s.shape)).astype(np.float32)
-    return traverse_util.unflatten_dict(out)
+    """Random weights of the right shapes without a compiled init (these tests are
+    about the forward): the benchmark's numpy PyTorch-default init."""
+    from ps_jax.bench import random_params
+    return random_params(_micro(name), seed)
 
 
 @functools.lru_cache(maxsize=None)
