@@ -126,3 +126,51 @@ def test_photo_errors_name_the_problem(tmp_path):
         load_photos([tmp_path / "small.png"])
     with pytest.raises(ValueError, match="'skimage' or a list"):
         load_photos("imagenet")
+
+
+def test_curved_surface_inverse_is_exact():
+    from train.data.synthetic import _Layer
+
+    rng = np.random.default_rng(5)
+    for q in (-0.002, 0.0015):
+        lay = _Layer(30.0, 0.05, -0.02, None, None, q, 80.0, 40.0)
+        xl = rng.uniform(40, 120, 200)
+        y = rng.uniform(10, 70, 200)
+        xr = xl - lay.disp(xl, y)
+        np.testing.assert_allclose(lay.left_x(xr, y), xl, rtol=0, atol=1e-9)
+
+
+def test_real_style_scenes_stay_in_range_and_match():
+    from train.data.synthetic import STYLES, SceneStyle, _make_scene
+
+    # geometry of the "real" style without the photometric parts: the warp must still match
+    geo = SceneStyle(curve_prob=1.0, thin_prob=0.3)
+    curved = thin = 0
+    for seed in range(4):
+        layers = _make_scene(np.random.default_rng(seed), 96, 192, 0.0, 40.0, 8, style=geo)
+        curved += sum(lay.q != 0 for lay in layers)
+        thin += sum(lay.shape is not None and lay.shape[4] < 1.3 for lay in layers)
+    assert curved >= 8 and thin >= 2, (curved, thin)
+    ds = SyntheticStereo(96, 192, max_disp=40, length=4, seed=3, noise=0.0, gain=0.0, style=geo)
+    for i in range(4):
+        s = ds[i]
+        assert s["disp"].min() >= -1e-4 and s["disp"].max() <= 40 + 1e-4
+        v = s["valid"] > 0
+        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+    # the full style: blur, gamma and colour balance make the views differ more, the geometry is the same
+    full = SyntheticStereo(96, 192, max_disp=40, length=4, seed=3, noise=0.0, gain=0.0, style="real")
+    a, b = ds[1], full[1]
+    assert STYLES["real"].blur > 0
+    assert not np.array_equal(a["left"], b["left"])
+    # basic scenes draw nothing extra: the named style equals the default
+    plain = SyntheticStereo(64, 128, max_disp=24, length=2, seed=1)[1]
+    named = SyntheticStereo(64, 128, max_disp=24, length=2, seed=1, style="basic")[1]
+    assert np.array_equal(plain["left"], named["left"]) and np.array_equal(plain["disp"], named["disp"])
+
+
+def test_unknown_style_is_named():
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown scene style 'photo'.*basic"):
+        SyntheticStereo(64, 128, style="photo")

@@ -102,6 +102,9 @@ def test_config_changes_name_each_field():
                                         "seed: 1 -> 2", "total_steps: 4 -> 8"]  # workers, ckpt_dir: same run
     assert config_changes(old, old) == []
     assert config_changes({"a": 1}, {}) == ['a: 1 -> "<absent>"']
+    # a field newer than the checkpoint counts only when it leaves its default
+    assert config_changes(old, dict(old, synth_style="basic", max_disp=None)) == []
+    assert config_changes(old, dict(old, synth_style="real")) == ['synth_style: "<absent>" -> "real"']
 
 
 # ---------------------------------------------------------------------------

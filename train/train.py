@@ -133,12 +133,18 @@ def _jsonable(tc):
 
 def config_changes(saved, now):
     """Saved and current config dicts (JSON form) -> ['field: old -> new', ...] over the
-    fields that change the run (not RUN_NEUTRAL); fields missing on one side count."""
+    fields that change the run (not RUN_NEUTRAL); fields missing on one side count, except
+    a field newer than the checkpoint left at its default (defaults keep the old behaviour)."""
+    from train.configs.base import TrainConfig
+
+    defaults = _jsonable(TrainConfig())
     out = []
     for k in sorted(set(saved) | set(now)):
         if k in RUN_NEUTRAL:
             continue
         old, new = saved.get(k, "<absent>"), now.get(k, "<absent>")
+        if k not in saved and k in defaults and new == defaults[k]:
+            continue
         if old != new:
             out.append(f"{k}: {json.dumps(old)} -> {json.dumps(new)}")
     return out
@@ -169,7 +175,7 @@ def build_loader(tc, step):
         h, w = tc.synth_size
         try:
             source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed,
-                                     photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
+                                     photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style)
         except (RuntimeError, OSError, ValueError) as e:  # photo textures missing or unreadable
             raise SystemExit(f"--synth_photos={tc.synth_photos}: {e}") from None
     else:
@@ -202,7 +208,7 @@ def validate(tc, params, mcfg):
         from train.data.synthetic import SyntheticStereo
 
         ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
-                             photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
+                             photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style)
         score("synthetic", ((s["left"], s["right"], s["disp"], s["valid"]) for s in map(ds.__getitem__, range(len(ds)))), 2.0)
     for name, root in tc.val_sets:
         if not Path(root).is_dir():
@@ -297,6 +303,8 @@ def run(tc):
         if changes:
             print(f"resuming with a changed config: {'; '.join(changes)}", flush=True)
     mcfg = get_config(tc.preset).replace(dtype=tc.dtype, remat=tc.remat)
+    if tc.max_disp is not None:
+        mcfg = mcfg.replace(max_disp=int(tc.max_disp))
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,
                     clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze))
     state, const = init_state(build_params(tc, mcfg), mcfg, sc, tc.seed)

@@ -18,6 +18,7 @@ class TrainConfig:
     freeze: tuple[str, ...] = ORIGINAL_FREEZE  # path prefixes held fixed (no gradient, no optimizer state)
     dtype: str = "bfloat16"  # compute dtype (params stay float32)
     remat: bool = False  # jax.checkpoint of each refinement iteration
+    max_disp: int | None = None  # the cost volume's range (None: the preset's); the weights do not depend on it
     # data
     data: str = "sceneflow"  # a mix of train/data/readers.py, or 'synthetic'
     roots: dict[str, str] = dataclasses.field(default_factory=dict)  # dataset name -> root folder
@@ -26,6 +27,7 @@ class TrainConfig:
     synth_photos: str | None = None  # 'skimage': some surfaces show scikit-image's sample photographs
     synth_photo_prob: float = 0.5
     synth_length: int = 1_000_000
+    synth_style: str = "basic"  # a scene style of train/data/synthetic.py: 'basic' or 'real'
     crop: tuple[int, int] = (384, 768)
     batch: int = 8  # global batch over all devices and hosts
     workers: int = 4  # loader processes per host

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SyntheticStereo", "render_scene", "load_photos", "SKIMAGE_PHOTOS"]
+__all__ = ["SyntheticStereo", "SceneStyle", "STYLES", "render_scene", "load_photos", "SKIMAGE_PHOTOS"]
 
 _EPS = 1e-3  # disparity margin for "a different surface is in front"
 
@@ -220,22 +220,76 @@ def _make_photo_texture(rng, photos):
     return _PhotoTexture(photo, scale, angle, ox, oy, gain, bias)
 
 
+@dataclass(frozen=True)
+class SceneStyle:
+    """What a scene may contain beyond textured slanted planes (all off: the basic scenes).
+
+    curve_prob: share of shapes that are curved (a paraboloid in disparity, bulging
+    towards or away from the camera); thin_prob: share of shapes that are thin bars
+    (0.6..2.5 px wide, like cables, spokes, railings); blur: largest Gaussian defocus
+    sigma in px (each view its own, within 20 %); gamma: largest per-view gamma change;
+    channel_gain: largest per-view, per-channel gain change (colour balance); noise_min:
+    the sensor-noise std is drawn from [noise_min, noise] per pair when set.
+    """
+
+    curve_prob: float = 0.0
+    thin_prob: float = 0.0
+    blur: float = 0.0
+    gamma: float = 0.0
+    channel_gain: float = 0.0
+    noise_min: float | None = None
+
+
+# named styles: "basic" is what the first default weights were trained on
+STYLES = {
+    "basic": SceneStyle(),
+    "real": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3),
+}
+
+
+def _style(style) -> SceneStyle:
+    if isinstance(style, SceneStyle):
+        return style
+    if style not in STYLES:
+        raise ValueError(f"unknown scene style {style!r}; choose one of {sorted(STYLES)}")
+    return STYLES[style]
+
+
 @dataclass
 class _Layer:
-    """A planar surface ``d = a + b*x + c*y`` over a shape (None = everywhere)."""
+    """A surface ``d = a + b*x + c*y + q*((x-qx)^2 + (y-qy)^2)`` over a shape (None = everywhere).
+
+    q = 0 is a plane; otherwise a paraboloid whose slope stays well below 1, so every
+    right-view x has one left-view point on it (the root taken below).
+    """
 
     a: float
     b: float
     c: float
     shape: tuple | None
     texture: object  # _Texture or _PhotoTexture
+    q: float = 0.0
+    qx: float = 0.0
+    qy: float = 0.0
 
     def disp(self, x, y):
-        return self.a + self.b * x + self.c * y
+        d = self.a + self.b * x + self.c * y
+        if self.q:
+            d = d + self.q * ((x - self.qx) ** 2 + (y - self.qy) ** 2)
+        return d
 
     def left_x(self, xr, y):
-        """Left x whose point lands at right x ``xr`` on row ``y``."""
-        return (xr + self.a + self.c * y) / (1.0 - self.b)
+        """Left x whose point lands at right x ``xr`` on row ``y`` (NaN where none does)."""
+        if not self.q:
+            return (xr + self.a + self.c * y) / (1.0 - self.b)
+        # x - d(x, y) = xr is  q x^2 - B x + C = 0; the root that tends to C / B as q -> 0
+        q = self.q
+        big_b = 1.0 - self.b + 2.0 * q * self.qx
+        big_c = self.a + self.c * y + q * (self.qx ** 2 + (y - self.qy) ** 2) + xr
+        disc = big_b * big_b - 4.0 * q * big_c
+        with np.errstate(invalid="ignore"):
+            root = 2.0 * big_c / (big_b + np.sqrt(disc))
+        return np.where(disc >= 0, root, np.nan)
 
     def inside(self, x, y):
         """bool mask of points inside the shape."""
@@ -269,12 +323,14 @@ class _Layer:
         return out
 
 
-def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, photos=None, photo_prob=0.5):
+def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, photos=None, photo_prob=0.5,
+                style=STYLES["basic"]):
     """Background plane then ``n_layers`` shapes; list of _Layer.
 
     slant: largest |dd/dx|, |dd/dy| of a layer; integer: frontal planes at whole
     disparities (a check case where views match without interpolation); photos:
-    uint8 [h, w, 3] arrays that each surface shows with probability photo_prob.
+    uint8 [h, w, 3] arrays that each surface shows with probability photo_prob;
+    style: a SceneStyle (curved surfaces, thin bars).
     """
     span = dmax - dmin
     q = 0.15 * span
@@ -300,6 +356,11 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
         r = float(np.exp(rng.uniform(np.log(0.04 * h), np.log(0.5 * h))))
         rx = r * float(np.exp(rng.uniform(-0.6, 0.6)))
         ry = r * float(np.exp(rng.uniform(-0.6, 0.6)))
+        # the style's draws come only when it is on, so basic scenes stay as they were
+        thin = style.thin_prob > 0 and rng.random() < style.thin_prob
+        if thin:
+            # a long bar a pixel or two wide (half-width 0.3..1.25 px)
+            kind, rx, ry = "rect", float(rng.uniform(0.15, 0.6) * w), float(rng.uniform(0.3, 1.25))
         cx = rng.uniform(-0.1 * w, 1.1 * w)
         cy = rng.uniform(-0.1 * h, 1.1 * h)
         ang = rng.uniform(0, np.pi)
@@ -316,11 +377,16 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
         reach = max(rx, ry) * 1.5
         smax = min(slant, room / (2 * reach))
         lb, lc = rng.uniform(-smax, smax, 2)
+        q = 0.0
+        if not thin and style.curve_prob > 0 and rng.random() < style.curve_prob:
+            # the paraboloid's own slope (2 q reach) and rise (q reach^2) share the room with the plane's
+            qmax = min(room / (2 * reach * reach), slant / (2 * reach))
+            q = float(rng.uniform(0.3, 1.0) * qmax * rng.choice([-1.0, 1.0]))
         if integer:
-            d0, lb, lc = float(np.round(d0)), 0.0, 0.0
+            d0, lb, lc, q = float(np.round(d0)), 0.0, 0.0, 0.0
         a = d0 - lb * cx - lc * cy
         tex = texture()
-        layers.append(_Layer(a, lb, lc, (kind, cx, cy, rx, ry, ang, extra), tex))
+        layers.append(_Layer(a, lb, lc, (kind, cx, cy, rx, ry, ang, extra), tex, q, cx, cy))
     return layers
 
 
@@ -353,9 +419,10 @@ def _shade(layers, idx, x, y):
 
 
 def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9), noise=1.5, gain=0.05,
-                 slant=0.25, integer=False, photos=None, photo_prob=0.5):
+                 slant=0.25, integer=False, photos=None, photo_prob=0.5, style="basic"):
     """Render one scene (noise: sensor noise std; gain: max per-view gain change;
-    photos: optional uint8 [h, w, 3] textures, each surface's with photo_prob).
+    photos: optional uint8 [h, w, 3] textures, each surface's with photo_prob;
+    style: a SceneStyle or the name of one in STYLES).
 
     Returns a dict with ``left``/``right`` uint8 [H, W, 3], ``disp`` float32
     [H, W] (left view, x_right = x_left - disp) and ``valid`` float32 [H, W].
@@ -365,7 +432,8 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
     x = xx.ravel().astype(np.float64)
     y = yy.ravel().astype(np.float64)
     nl = int(rng.integers(n_layers[0], n_layers[1] + 1))
-    layers = _make_scene(rng, h, w, float(min_disp), float(max_disp), nl, slant, integer, photos, photo_prob)
+    style = _style(style)
+    layers = _make_scene(rng, h, w, float(min_disp), float(max_disp), nl, slant, integer, photos, photo_prob, style)
 
     li, ld, lx = _front(layers, lambda lay: x, y)
     ri, _, rx = _front(layers, lambda lay: lay.left_x(x, y), y)
@@ -380,6 +448,12 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
         in_front = lay.inside(xl, y) & (lay.disp(xl, y) > ld + _EPS) & (li != k)
         valid &= ~in_front
 
+    if style.blur > 0:
+        left, right = _defocus(rng, left.reshape(h, w, 3), right.reshape(h, w, 3), style.blur)
+    if style.gamma > 0 or style.channel_gain > 0:
+        left, right = (_tone(rng, v, style) for v in (left, right))
+    if style.noise_min is not None:
+        noise = float(rng.uniform(style.noise_min, max(noise, style.noise_min)))
     # per-view gain and sensor noise, so views are not bit-identical
     gains = rng.uniform(1 - gain, 1 + gain, 2).astype(np.float32)
     left = left * gains[0] + rng.normal(0, noise, left.shape).astype(np.float32)
@@ -393,6 +467,25 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
     }
 
 
+def _defocus(rng, left, right, max_sigma):
+    """The same lens defocus in both views, each within 20 % of a sigma up to max_sigma; [N, 3] each."""
+    import cv2
+
+    sigma = float(rng.uniform(0.0, max_sigma))
+    out = []
+    for v in (left, right):
+        s = sigma * float(rng.uniform(0.8, 1.2))
+        out.append(cv2.GaussianBlur(v, (0, 0), s).reshape(-1, 3) if s > 0.05 else v.reshape(-1, 3))
+    return out
+
+
+def _tone(rng, im, style):
+    """A view's own gamma and colour balance (cameras of a rig differ); float32 [N, 3] 0..255."""
+    g = float(rng.uniform(1 - style.gamma, 1 + style.gamma))
+    cg = (1.0 + rng.uniform(-style.channel_gain, style.channel_gain, 3)).astype(np.float32)
+    return 255.0 * np.power(np.clip(im, 0, 255) / 255.0, g).astype(np.float32) * cg
+
+
 class SyntheticStereo:
     """Deterministic random-access dataset of procedural stereo pairs.
 
@@ -402,13 +495,14 @@ class SyntheticStereo:
     """
 
     def __init__(self, height=256, width=512, min_disp=0.0, max_disp=64.0, length=100_000,
-                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05, photos=None, photo_prob=0.5):
+                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05, photos=None, photo_prob=0.5, style="basic"):
         self.height, self.width = int(height), int(width)
         self.min_disp, self.max_disp = float(min_disp), float(max_disp)
         self.length, self.seed = int(length), int(seed)
         self.n_layers, self.noise, self.gain = tuple(n_layers), float(noise), float(gain)
         # photos: None, "skimage" or image paths; read once, here, so a bad path fails at once
         self.photos, self.photo_prob = load_photos(photos) if photos else None, float(photo_prob)
+        self.style = _style(style)  # an unknown name fails here, not in a loader worker
 
     def __len__(self):
         return self.length
@@ -418,7 +512,8 @@ class SyntheticStereo:
             raise IndexError(index)
         rng = np.random.default_rng([self.seed, 7, int(index)])
         out = render_scene(rng, self.height, self.width, self.min_disp, self.max_disp,
-                           self.n_layers, self.noise, self.gain, photos=self.photos, photo_prob=self.photo_prob)
+                           self.n_layers, self.noise, self.gain, photos=self.photos, photo_prob=self.photo_prob,
+                           style=self.style)
         out["sparse"] = False
         out["dilate"] = False
         return out
