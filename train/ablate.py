@@ -10,6 +10,11 @@ on the Middlebury Motorcycle pair (scikit-image's copy, every ground-truth pixel
 One JSON line per row goes to `--out`; a markdown table is printed at the end. A
 row already in `--out` with the same budget is reused, so an interrupted run
 continues where it stopped.
+
+``python -m train.ablate --timing`` times each row's refinement instead (seconds per
+iteration at the Motorcycle pair's padded size, random weights: the cost does not
+depend on the values); run it on a quiet machine. Its lines go to `--timing-out` and
+fill the table's time column.
 """
 from __future__ import annotations
 
@@ -97,6 +102,43 @@ def score_row(row: str, weights: Path, a) -> dict:
                 params=n_params, unit_params=n_unit)
 
 
+def time_rows(rows, size=(512, 768), runs=3) -> list:
+    """Seconds per refinement iteration of each row at `size`: the slope between 4 and 12
+    iterations of the jitted forward, the median of `runs` timings each."""
+    import statistics
+
+    import jax
+    import jax.numpy as jnp
+
+    from ps_jax.bench import random_params
+    from ps_jax.config import get_config
+    from ps_jax.model import forward
+
+    h, w = size
+    rng = np.random.default_rng(0)
+    left = jnp.asarray(rng.uniform(0, 255, (1, h, w, 3)).astype(np.float32))
+    right = jnp.roll(left, -8, axis=2)
+    out = []
+    for row in rows:
+        cfg = get_config("tiny" if row == "full" else f"tiny-{row}")
+        params = random_params(cfg)
+        sec = {}
+        for it in (4, 12):
+            fn = jax.jit(lambda p, l, r, it=it: forward(p, cfg, l, r, it)["disp"]).lower(params, left, right).compile()
+            jax.block_until_ready(fn(params, left, right))
+            ts = []
+            for _ in range(runs):
+                t = time.perf_counter()
+                jax.block_until_ready(fn(params, left, right))
+                ts.append(time.perf_counter() - t)
+            sec[it] = statistics.median(ts)
+        r = dict(row=row, size=[h, w], s_per_iter=round((sec[12] - sec[4]) / 8, 4), s_4=round(sec[4], 4),
+                 s_12=round(sec[12], 4))
+        print(json.dumps(r), flush=True)
+        out.append(r)
+    return out
+
+
 def table(results) -> str:
     lines = ["| variant | synthetic EPE (px) | synthetic Bad-2 (%) | Motorcycle EPE (px) | Motorcycle Bad-2 (%) "
              "| s / iteration (Motorcycle) | parameters (unit) |", "|---|---:|---:|---:|---:|---:|---:|"]
@@ -118,7 +160,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="same seed for every variant")
     ap.add_argument("--runs", default="runs/ablate", help="checkpoints and exported weights per variant")
     ap.add_argument("--out", default="bench/ablation.jsonl", help="one JSON line per variant")
+    ap.add_argument("--timing", action="store_true", help="only time each row's iterations (quiet machine)")
+    ap.add_argument("--timing-out", default="bench/ablation_timing.jsonl", help="one JSON line per row timed")
     a = ap.parse_args(argv)
+    timing = Path(a.timing_out)
+    if a.timing:
+        rows = time_rows(a.rows)
+        timing.parent.mkdir(parents=True, exist_ok=True)
+        timing.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return 0
     out = Path(a.out)
     done = {}
     if out.is_file():
@@ -137,6 +187,11 @@ def main(argv=None) -> int:
         with out.open("a") as f:
             f.write(json.dumps(r) + "\n")
         print(json.dumps(r), flush=True)
+    if timing.is_file():  # quiet timings replace the ones taken beside training
+        for line in timing.read_text().splitlines():
+            t = json.loads(line)
+            if t["row"] in done:
+                done[t["row"]] = dict(done[t["row"]], s_per_iter=t["s_per_iter"])
     print(table([done[r] for r in a.rows if r in done]))
     return 0
 
