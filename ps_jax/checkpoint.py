@@ -13,6 +13,7 @@ import functools
 import re
 from typing import Dict, Mapping, Tuple
 
+import jax.numpy as jnp
 import numpy as np
 from flax import traverse_util
 
@@ -132,7 +133,8 @@ def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) ->
             want = _to_torch(key, np.empty(ref[path].shape, np.float32)).shape
             bad.append(f"{key}: checkpoint {_shape(np.shape(w))}, model expects {_shape(want)}")
             continue
-        out[path] = arr
+        # straight into a device array: the numpy copy (or file read) is dropped at once
+        out[path] = jnp.asarray(arr)
     if missing or unexpected or bad:
         lines = []
         if missing:

@@ -3,6 +3,7 @@
 original training's initialisation from a DAv2 checkpoint; export back to torch."""
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import functools
 import json
@@ -62,6 +63,62 @@ def check_finite(state: Mapping[str, np.ndarray], source) -> None:
                                  + (", ..." if len(bad) > 10 else ""))
 
 
+_ST_DTYPES = {"F64": np.float64, "F32": np.float32, "F16": np.float16, "I64": np.int64, "I32": np.int32,
+              "I16": np.int16, "I8": np.int8, "U8": np.uint8, "BOOL": np.bool_}
+
+
+class SafetensorsState(collections.abc.Mapping):
+    """The tensors of a .safetensors file as a read-only mapping {key: float32 numpy
+    array}, each read from the file when asked for and not kept.
+
+    The safetensors library checks the file (header, offsets, size); the bytes of each
+    tensor are then read with one positioned read instead of through the library's
+    memory map, whose pages would stay resident beside the model's own arrays and
+    double the peak memory of loading a ViT-L checkpoint."""
+
+    def __init__(self, path):
+        from safetensors import safe_open
+
+        self._path = str(path)
+        with safe_open(self._path, "np"):
+            pass  # validates the header against the file; raises SafetensorError if damaged
+        with open(self._path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            header = json.loads(f.read(n))
+        header.pop("__metadata__", None)
+        self._base = 8 + n
+        keys = list(header)
+        # a DataParallel save: drop its `module.` prefix
+        prefix = "module." if keys and all(k.startswith("module.") for k in keys) else ""
+        self._entries = {k[len(prefix):]: header[k] for k in keys}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        e = self._entries[key]
+        start, stop = e["data_offsets"]
+        if e["dtype"] == "BF16":
+            import ml_dtypes
+
+            dtype = ml_dtypes.bfloat16
+        elif e["dtype"] in _ST_DTYPES:
+            dtype = _ST_DTYPES[e["dtype"]]
+        else:
+            raise ck.CheckpointError(f"{self._path}: tensor {key} has dtype {e['dtype']}, which ps-jax does not read")
+        fd = os.open(self._path, os.O_RDONLY)
+        try:
+            data = os.pread(fd, stop - start, self._base + start)
+        finally:
+            os.close(fd)
+        if len(data) != stop - start:
+            raise ck.CheckpointError(f"{self._path}: tensor {key} is cut short ({len(data)} of {stop - start} bytes)")
+        return np.frombuffer(data, dtype).reshape(e["shape"]).astype(np.float32)
+
+    def __iter__(self):
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
 def read_state_dict(path) -> Dict[str, np.ndarray]:
     """A torch checkpoint file -> {key: float32 numpy array}.
 
@@ -77,11 +134,14 @@ def read_state_dict(path) -> Dict[str, np.ndarray]:
     if path.is_dir():
         raise ck.CheckpointError(f"{path} is a folder, not a checkpoint file")
     if path.suffix == ".safetensors":
-        from safetensors.numpy import load_file
         try:
-            state = load_file(str(path))
+            state = SafetensorsState(path)
         except Exception as e:  # SafetensorError (not exported as a stable type), OSError
             raise ck.CheckpointError(f"{path}: not a readable .safetensors file ({_first_line(e)})") from None
+        if not len(state):
+            raise ck.CheckpointError(f"{path}: holds no tensors")
+        check_finite(state, path)
+        return state
     elif path.suffix in (".pth", ".pt", ".bin", ".ckpt"):
         obj = _load_torch_file(path)
         for k in ("state_dict", "model", "module"):
@@ -511,4 +571,5 @@ def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
     else:
         import torch
         with psio.atomic_write(path, "wb") as f:
-            torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in state.items()}, f)
+            # np.array copies: arrays read back from jax are read-only, torch wants writable memory
+            torch.save({k: torch.from_numpy(np.array(v, np.float32)) for k, v in state.items()}, f)

@@ -395,3 +395,45 @@ def test_square_transposed_conv_layout_against_torch(key, k, s, monkeypatch):
     keys = ck.transposed_conv_keys()
     monkeypatch.setattr(ck, "transposed_conv_keys", lambda: keys - {key})
     assert np.abs(run() - want).max() > 1e-2  # the wrong layout is visible in the numbers
+
+
+# --- SafetensorsState: tensor-by-tensor reads, equal to the library's reader ---
+def test_safetensors_state_reads_what_the_library_reads(tmp_path):
+    from safetensors.numpy import load_file, save_file
+    rng = np.random.default_rng(0)
+    import ml_dtypes
+
+    tensors = {"a.weight": rng.normal(size=(3, 4, 5)).astype(np.float32),
+               "b.bias": rng.normal(size=(7,)).astype(np.float16),
+               "c": rng.normal(size=(2, 2)).astype(np.float64),
+               "d": rng.normal(size=(4,)).astype(ml_dtypes.bfloat16),
+               "e.num_batches_tracked": np.array(3, np.int64)}
+    path = tmp_path / "x.safetensors"
+    save_file(tensors, str(path), metadata={"k": "v"})
+    state = cv.SafetensorsState(path)
+    ref = load_file(str(path))
+    assert sorted(state) == sorted(ref) and len(state) == 5
+    for k in ref:
+        got = state[k]
+        assert got.dtype == np.float32 and got.shape == ref[k].shape
+        np.testing.assert_array_equal(got, ref[k].astype(np.float32))
+    with pytest.raises(KeyError):
+        state["missing"]
+    # read_state_dict gives the same mapping, checked for non-finite values
+    assert sorted(cv.read_state_dict(path)) == sorted(ref)
+
+
+def test_safetensors_state_module_prefix_and_damage(tmp_path):
+    from safetensors.numpy import save_file
+    w = np.ones((2, 3), np.float32)
+    path = tmp_path / "ddp.safetensors"
+    save_file({"module.x.weight": w, "module.y.bias": w[0]}, str(path))
+    assert sorted(cv.SafetensorsState(path)) == ["x.weight", "y.bias"]
+    bad = tmp_path / "cut.safetensors"
+    bad.write_bytes(path.read_bytes()[:-8])
+    with pytest.raises(ck.CheckpointError, match="cut.safetensors: not a readable .safetensors file"):
+        cv.read_state_dict(bad)
+    nan = tmp_path / "nan.safetensors"
+    save_file({"x.weight": np.array([1.0, np.nan], np.float32)}, str(nan))
+    with pytest.raises(ck.CheckpointError, match=r"non-finite values .* x\.weight \(1 of 2\)"):
+        cv.read_state_dict(nan)
