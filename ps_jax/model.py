@@ -68,17 +68,26 @@ class InitialStage(nn.Module):
     """Everything before the iterations. left/right `[B,H,W,3]` RGB 0..255 with H, W
     multiples of 32 -> a dict of named stages (disparities in 1/4-res px), with
     "volume" (the `CostVolume`), "disp0" (the disparity entering iteration 0) and
-    "unit_inputs" (`UnitInputs`)."""
+    "unit_inputs" (`UnitInputs`).
+
+    `backbone_images` (left, right), default the pair itself, is what the frozen
+    branch (DINOv2 and the mono head) sees. That branch is detached (the original
+    runs it under no_grad), so no gradient reaches the images through it; a
+    finite-difference check of the images' gradients holds it at the unperturbed
+    pair with this."""
 
     cfg: PromptStereoConfig
 
     @nn.compact
-    def __call__(self, left, right, train: bool = False):
+    def __call__(self, left, right, train: bool = False, backbone_images=None):
         cfg = self.cfg
         dt = jnp.dtype(cfg.dtype)
         b = left.shape[0]
         stem_l, vit_l = normalize_image(ops.at_least_f32(left))
         stem_r, vit_r = normalize_image(ops.at_least_f32(right))
+        if backbone_images is not None:
+            vit_l = normalize_image(ops.at_least_f32(backbone_images[0]))[1]
+            vit_r = normalize_image(ops.at_least_f32(backbone_images[1]))[1]
         vit_in = jnp.concatenate([vit_l, vit_r], 0).astype(dt)
         out = FNet(cfg, name="fnet")(vit_in, b)
         feats = out["feats"]
@@ -151,7 +160,8 @@ def init_unit_params(cfg: PromptStereoConfig, key, height: int = 64, width: int 
 
 
 def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool = False,
-            stop_disp_grad: bool = True, intermediates: bool = False, tol: Optional[float] = None):
+            stop_disp_grad: bool = True, intermediates: bool = False, tol: Optional[float] = None,
+            backbone_images=None):
     """The whole model. left/right `[B,H,W,3]` RGB 0..255, H and W multiples of 32.
 
     Test mode returns {"disp": `[B,H,W]` full-res px, "disp_iters": `[iters,B,h,w]`,
@@ -162,9 +172,11 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool 
     detach of the disparity at the top of every iteration; False backpropagates
     through all iterations. `intermediates` adds "stages": every named stage of the
     initial stage and iteration 0's internals under the reference's names.
+    `backbone_images` (left, right): the pair the frozen, detached branch (DINOv2 and
+    the mono head) sees instead of left/right (see `InitialStage`).
     """
     enc_p, unit_p = split_params(params)
-    e = InitialStage(cfg).apply({"params": enc_p}, left, right, train)
+    e = InitialStage(cfg).apply({"params": enc_p}, left, right, train, backbone_images)
     unit = build_recurrent_unit(cfg)
     r = refine(unit, unit_p, e["unit_inputs"], e["volume"], e["disp0"], iters, train=train,
                stop_disp_grad=stop_disp_grad, remat=cfg.remat, unroll=cfg.unroll, tol=tol)
