@@ -16,7 +16,8 @@ them a gradient bug (every op is plain JAX; no custom derivative rules):
   the medians' sort order, |norm_depth - norm_disp|), with so many switches that a
   1e-6 interval often contains one: the classifier weight below switches one in
   (0, 1e-6) during the last iteration, and its central difference is 1.7e-4 off
-  autodiff, which equals the one-sided difference from the other side. The checks
+  autodiff, which equals the one-sided difference from the other side (the hourglass
+  weight's, a switch inside the hourglass in (-1e-6, 0): 4.2e-3 off). The checks
   take the differences of the smooth piece that holds at the evaluation point
   (`smooth_piece.py`: every discrete decision frozen there), which is what autodiff
   differentiates; `test_kink_inside_the_step` documents the switch.
@@ -37,8 +38,9 @@ from smooth_piece import smooth_piece
 
 pytestmark = pytest.mark.slow  # compiles the float64 model four times
 
-# Step 1e-6: float64 rounding of the ~1e2 loss costs ~1e-8 absolute; the smooth piece
-# has no switch to cross, so truncation (~eps^2) is all that is left.
+# Step 1e-6: float64 rounding of the ~3e2 loss costs ~1e-8..1e-7 absolute for a
+# parameter (only what lies after it moves), up to ~8e-7 for the image (see PATCH); the
+# smooth piece has no switch to cross, so truncation (~eps^2) is the rest.
 EPS = 1e-6
 RTOL = 1e-5  # |autodiff - FD| <= RTOL * |FD| + ATOL
 ATOL = 1e-7
