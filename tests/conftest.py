@@ -29,7 +29,7 @@ SLOW_FIXTURES = {"tiny_forward", "tiny_params", "tiny_ckpt"}
 
 def pytest_addoption(parser):
     parser.addoption("--run-heavy", action="store_true", default=False,
-                     help="also run the full-size (ViT-L) cases")
+                     help="also run the heavy cases: full-size ViT-L, the fresh-virtualenv install, the 8-device step")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -41,7 +41,8 @@ def _pip(py, *args, timeout=1800):
     return subprocess.run([str(py), "-m", "pip", *args], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.slow  # builds a virtualenv and installs the package with its dependencies (minutes)
+@pytest.mark.slow
+@pytest.mark.heavy  # builds a virtualenv and installs the package with its dependencies (about 9 minutes)
 def test_plain_install_runs_the_demo(tmp_path):
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)

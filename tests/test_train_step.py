@@ -251,6 +251,7 @@ _MULTI = textwrap.dedent("""
 
 
 @pytest.mark.slow
+@pytest.mark.heavy  # a subprocess compiling the step on 8 fake devices
 def test_one_vs_eight_devices():
     env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=8")
     r = subprocess.run([sys.executable, "-c", _MULTI], env=env, cwd=ROOT, capture_output=True, text=True, timeout=1800)
