@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from ps_jax import convert as cv
-from ps_jax.checkpoint import CheckpointError
+from ps_jax.torch_layout import CheckpointError
 
 TORCH_SUFFIXES = (".safetensors", ".pth", ".pt")
 

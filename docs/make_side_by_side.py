@@ -9,7 +9,7 @@ from pathlib import Path
 
 import cv2
 
-from ps_jax import cli, io
+from ps_jax import cli, fileio
 
 
 def main(out):
@@ -17,10 +17,10 @@ def main(out):
         rc = cli.main(["demo", "--side-by-side", "--out", tmp])
         if rc:
             sys.exit(rc)
-        side = io.read_image(Path(tmp) / "motorcycle_side.png")
+        side = fileio.read_image(Path(tmp) / "motorcycle_side.png")
     h = 240
     small = cv2.resize(side, (int(round(side.shape[1] * h / side.shape[0])), h), interpolation=cv2.INTER_AREA)
-    io.write_png(out, small)
+    fileio.write_png(out, small)
 
 
 if __name__ == "__main__":

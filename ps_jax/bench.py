@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint as ck
+from . import torch_layout as ck
 from . import convert
 from .config import PromptStereoConfig, get_config
 from .model import forward

@@ -33,7 +33,7 @@ import numpy as np
 from . import colormap
 from . import datasets as ds_mod
 from . import geometry
-from . import io
+from . import fileio
 from . import metrics as metrics_mod
 from . import provenance
 from . import submission as sub_mod
@@ -433,9 +433,9 @@ def _gt_keys(f: Path) -> list[str]:
     return keys
 
 
-def _read_pair(pair: Pair, max_pixels: int | None = io.MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
-    left = io.read_image(pair.left, max_pixels=max_pixels)
-    right = io.read_image(pair.right, max_pixels=max_pixels)
+def _read_pair(pair: Pair, max_pixels: int | None = fileio.MAX_PIXELS) -> tuple[np.ndarray, np.ndarray]:
+    left = fileio.read_image(pair.left, max_pixels=max_pixels)
+    right = fileio.read_image(pair.right, max_pixels=max_pixels)
     if left.shape != right.shape:
         raise CLIError(
             f"left image is {left.shape[1]}x{left.shape[0]} but right image is {right.shape[1]}x{right.shape[0]}",
@@ -444,12 +444,12 @@ def _read_pair(pair: Pair, max_pixels: int | None = io.MAX_PIXELS) -> tuple[np.n
     return left, right
 
 
-def _read_inputs(pair: Pair, max_pixels: int | None = io.MAX_PIXELS
+def _read_inputs(pair: Pair, max_pixels: int | None = fileio.MAX_PIXELS
                  ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     left, right = _read_pair(pair, max_pixels)
     if pair.gt is None:
         return left, right, None
-    gt = io.read_disparity(pair.gt, max_pixels=max_pixels)
+    gt = fileio.read_disparity(pair.gt, max_pixels=max_pixels)
     if gt[0].shape != left.shape[:2]:
         raise CLIError(
             f"ground truth is {gt[0].shape[1]}x{gt[0].shape[0]} but the images are "
@@ -465,7 +465,7 @@ def _problem(e: Exception) -> str:
     return f"{_one_line(e.problem)} ({e.path})"
 
 
-BAD_INPUT = (CLIError, io.ImageReadError, ds_mod.DatasetError)
+BAD_INPUT = (CLIError, fileio.ImageReadError, ds_mod.DatasetError)
 
 
 def _check_range(left: np.ndarray, where, strict: bool) -> None:
@@ -642,17 +642,17 @@ def write_outputs(
     The colour range is ``vmin``/``vmax`` where given, else the ground truth's range
     (with ``gt``) or the 1st-99th percentile of the prediction (colormap.color_range)."""
     paths = planned_outputs(out, name, formats, color, gt is not None)
-    writers = {"pfm": io.write_pfm, "png16": io.write_kitti_png, "npy": io.write_npy}
+    writers = {"pfm": fileio.write_pfm, "png16": fileio.write_kitti_png, "npy": fileio.write_npy}
     for f, p in zip(formats, paths):
         writers[f](p, disp)
     k = len(formats)
     if color != "none":
         lo, hi = colormap.color_range(disp, vmin, vmax, gt)
-        pic = io.colorize(disp, cmap=color, vmin=lo, vmax=hi)
-        io.write_png(paths[k], colormap.with_colorbar(pic, lo, hi, color) if colorbar else pic)
+        pic = fileio.colorize(disp, cmap=color, vmin=lo, vmax=hi)
+        fileio.write_png(paths[k], colormap.with_colorbar(pic, lo, hi, color) if colorbar else pic)
         k += 1
     if gt is not None:
-        io.write_png(paths[k], io.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
+        fileio.write_png(paths[k], fileio.error_map(disp, gt[0], gt[1], threshold, max_disp=max_disp))
     return paths
 
 
@@ -675,7 +675,7 @@ def parse_bytes(text: str) -> int:
 def _max_pixels(args) -> int | None:
     mp = getattr(args, "max_megapixels", None)
     if mp is None:
-        return io.MAX_PIXELS
+        return fileio.MAX_PIXELS
     if mp <= 0:
         raise CLIError("--max-megapixels must be positive")
     return int(mp * 1e6)
@@ -769,14 +769,14 @@ def _write_extras(extra: dict, disp, left, gt, calib, args, color: str, bar) -> 
             geometry.write_ply(extra["ply"], xyz, rgb)
             written += 1
     if "log_error" in extra:
-        io.write_png(extra["log_error"], colormap.kitti_error_map(disp, gt[0], gt[1]))
+        fileio.write_png(extra["log_error"], colormap.kitti_error_map(disp, gt[0], gt[1]))
         written += 1
     if "side" in extra:
         lo, hi = colormap.color_range(disp, args.vmin, args.vmax, gt)
-        panels = [left, io.colorize(disp, cmap=color if color != "none" else "jet", vmin=lo, vmax=hi)]
+        panels = [left, fileio.colorize(disp, cmap=color if color != "none" else "jet", vmin=lo, vmax=hi)]
         if gt is not None:
             panels.append(colormap.kitti_error_map(disp, gt[0], gt[1]))
-        io.write_png(extra["side"], colormap.side_by_side(*panels))
+        fileio.write_png(extra["side"], colormap.side_by_side(*panels))
         written += 1
     return written
 
@@ -936,7 +936,7 @@ def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     paths = [Path(str(base / f)) for f in MOTORCYCLE]
     for p in paths:
         _need_file(p, "demo file")
-    left, right = io.read_image(paths[0]), io.read_image(paths[1])
+    left, right = fileio.read_image(paths[0]), fileio.read_image(paths[1])
     try:
         with np.load(paths[2], allow_pickle=False) as z:
             disp = np.asarray(z[z.files[0]], dtype=np.float32)
@@ -968,7 +968,7 @@ def cmd_demo(args) -> int:
     if args.side_by_side:
         lo, hi = colormap.color_range(disp, args.vmin, args.vmax, (gt, valid))
         side = out / "motorcycle_side.png"
-        io.write_png(side, colormap.side_by_side(left, io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi),
+        fileio.write_png(side, colormap.side_by_side(left, fileio.colorize(disp, cmap=args.color, vmin=lo, vmax=hi),
                                                  colormap.kitti_error_map(disp, gt, valid)))
         files.append(side)
     r = metrics_mod.image_metrics(disp, gt, valid, threshold, max_disp, name="motorcycle")
@@ -1168,14 +1168,14 @@ def cmd_eval(args) -> int:
                 rows.append(row)
                 if out is not None and finite:
                     if args.save_pred:
-                        io.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
+                        fileio.write_pfm(out / n / "pred" / f"{s.name}.pfm", disp)
                     if args.save_color:
                         lo, hi = colormap.color_range(disp, gt=None if s.disp is None else (s.disp, s.valid))
-                        io.write_png(out / n / "color" / f"{s.name}.png",
-                                     io.colorize(disp, cmap=args.color, vmin=lo, vmax=hi))
+                        fileio.write_png(out / n / "color" / f"{s.name}.png",
+                                     fileio.colorize(disp, cmap=args.color, vmin=lo, vmax=hi))
                     if args.save_errormap and s.disp is not None:
-                        io.write_png(out / n / "errormap" / f"{s.name}.png",
-                                     io.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))
+                        fileio.write_png(out / n / "errormap" / f"{s.name}.png",
+                                     fileio.error_map(disp, s.disp, s.valid, thr, max_disp=eval_max))
                     if writer is not None:
                         writer.add(s.name, disp, seconds)
                 bar.update(s.name, compiled)
@@ -1225,14 +1225,14 @@ def cmd_eval(args) -> int:
             "complete": not (skips.skipped or skips.nonfinite),
             "datasets": results,
         }
-        io.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        fileio.write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
         buf = _stdio.StringIO()
         cols = ["dataset", "name", "epe", "bad", "valid_pixels", "excluded", "seconds", "status", "d1"]
         w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for row in rows:
             w.writerow({k: ("" if row[k] is None else row[k]) for k in cols})
-        io.write_text(out / "per_image.csv", buf.getvalue())
+        fileio.write_text(out / "per_image.csv", buf.getvalue())
         print(f"wrote {out / 'summary.json'} and {out / 'per_image.csv'}")
     return skips.exit_code()
 
@@ -1273,7 +1273,7 @@ def _safety_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-memory", default=None,
                    help="refuse sizes whose estimated memory exceeds this (e.g. 16G; default: available memory)")
     p.add_argument("--max-megapixels", type=float, default=None,
-                   help=f"refuse images whose header declares more pixels (default {io.MAX_PIXELS / 1e6:g})")
+                   help=f"refuse images whose header declares more pixels (default {fileio.MAX_PIXELS / 1e6:g})")
     p.add_argument("--strict-range", action="store_true",
                    help="refuse (instead of warning about) images whose values are all 0 or 1")
     p.add_argument("--eval-max-disp", type=float, default=None,
@@ -1423,7 +1423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CLIError as e:
         print(f"{PROG}: error: {e.line()}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (io.ImageReadError, ds_mod.DatasetError) as e:
+    except (fileio.ImageReadError, ds_mod.DatasetError) as e:
         print(f"{PROG}: error: {_one_line(e.problem)} ({e.path})", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as e:

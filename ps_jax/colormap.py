@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from . import io
+from . import fileio
 
 __all__ = ["color_range", "with_colorbar", "KITTI_LOG_COLORS", "kitti_error_map", "side_by_side",
            "scaled_shape", "resize_image", "upsample_disparity"]
@@ -60,7 +60,7 @@ def with_colorbar(picture: np.ndarray, vmin: float, vmax: float, cmap: str = "je
     """``picture [H, W, 3]`` with a vertical colour bar (``vmax`` at the top) and its end labels on the right."""
     h = picture.shape[0]
     ramp = np.linspace(vmax, vmin, h)[:, None] * np.ones((1, 16))
-    bar = io.colorize(ramp, cmap=cmap, vmin=vmin, vmax=vmax)
+    bar = fileio.colorize(ramp, cmap=cmap, vmin=vmin, vmax=vmax)
     panel = np.full((h, width, 3), 255, np.uint8)
     panel[:, 4:20] = bar
     scale = max(0.3, min(0.5, h / 400))

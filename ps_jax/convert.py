@@ -1,6 +1,8 @@
-"""Checkpoint files: official PromptStereo (.safetensors / .pth), Depth Anything V2
-(.pth), converted orbax directories; config inference from tensor shapes; the
-original training's initialisation from a DAv2 checkpoint; export back to torch."""
+"""Model weight files, read, written and converted: official PromptStereo
+(.safetensors / .pth), Depth Anything V2 (.pth), converted orbax directories; config inference from tensor shapes; the
+original training's initialisation from a DAv2 checkpoint; export back to torch.
+The key rules are `torch_layout.py`; training-state checkpoints are
+`train/checkpoints.py`."""
 from __future__ import annotations
 
 import dataclasses
@@ -15,7 +17,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from . import checkpoint as ck
+from . import torch_layout as ck
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
 from .model import init_params
 
@@ -354,13 +356,13 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
     import shutil
 
     import orbax.checkpoint as ocp
-    from . import io as psio
+    from . import fileio
     directory = Path(directory).resolve()
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise FileExistsError(f"output directory is not empty: {directory}")
     check_finite({"/".join(p): np.asarray(v) for p, v in traverse_util.flatten_dict(params).items()}, "params to save")
     directory.parent.mkdir(parents=True, exist_ok=True)
-    psio.clean_stale_tmp(directory)
+    fileio.clean_stale_tmp(directory)
     tmp = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -375,7 +377,7 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
         if directory.exists():
             directory.rmdir()  # empty (checked above)
         os.rename(tmp, directory)
-        psio.fsync_dir(directory.parent)
+        fileio.fsync_dir(directory.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -496,7 +498,7 @@ def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
     params are refused. With `cfg`, a .safetensors also carries the ps-jax config in
     its metadata.
     """
-    from . import io as psio
+    from . import fileio
     path = Path(path)
     state = ck.params_to_state_dict(params)
     check_finite(state, "params to export")
@@ -506,9 +508,9 @@ def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
         if cfg is not None:
             meta["ps_jax_config"] = json.dumps(dataclasses.asdict(cfg))
         data = save(state, metadata=meta)
-        with psio.atomic_write(path, "wb") as f:
+        with fileio.atomic_write(path, "wb") as f:
             f.write(data)
     else:
         import torch
-        with psio.atomic_write(path, "wb") as f:
+        with fileio.atomic_write(path, "wb") as f:
             torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in state.items()}, f)

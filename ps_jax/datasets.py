@@ -21,7 +21,7 @@ from typing import Callable, Iterator, NamedTuple
 
 import numpy as np
 
-from . import io
+from . import fileio
 
 __all__ = [
     "Sample",
@@ -93,15 +93,15 @@ class StereoDataset:
     root: Path
     entries: list[Entry]
     read_gt: GTReader | None = field(default=None, repr=False)
-    max_pixels: int | None = io.MAX_PIXELS  # images declaring more pixels are refused before decoding
+    max_pixels: int | None = fileio.MAX_PIXELS  # images declaring more pixels are refused before decoding
 
     def __len__(self) -> int:
         return len(self.entries)
 
     def __getitem__(self, i: int) -> Sample:
         e = self.entries[i]
-        left = io.read_image(e.left, max_pixels=self.max_pixels)
-        right = io.read_image(e.right, max_pixels=self.max_pixels)
+        left = fileio.read_image(e.left, max_pixels=self.max_pixels)
+        right = fileio.read_image(e.right, max_pixels=self.max_pixels)
         if left.shape != right.shape:
             raise DatasetError(
                 f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} "
@@ -161,7 +161,7 @@ def _check_mask_choice(mask: str) -> str:
 
 
 def _middlebury_valid(mask_path: Path, disp: np.ndarray, mask: str) -> np.ndarray:
-    m = io.read_mask(mask_path)
+    m = fileio.read_mask(mask_path)
     if m.shape != disp.shape:
         raise DatasetError(
             f"mask is {m.shape[1]}x{m.shape[0]} but the disparity is {disp.shape[1]}x{disp.shape[0]}",
@@ -178,7 +178,7 @@ def _middlebury_valid(mask_path: Path, disp: np.ndarray, mask: str) -> np.ndarra
 
 def _pfm_with_mask(mask: str) -> GTReader:
     def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
-        disp = io.read_pfm(e.gt)
+        disp = fileio.read_pfm(e.gt)
         if disp.ndim != 2:
             raise DatasetError("expected a single-channel PFM disparity", e.gt)
         if e.mask is None or not e.mask.is_file():
@@ -190,7 +190,7 @@ def _pfm_with_mask(mask: str) -> GTReader:
 
 def _png16(scale: float) -> GTReader:
     def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
-        return io.read_kitti_png(e.gt, scale=scale)
+        return fileio.read_kitti_png(e.gt, scale=scale)
 
     return read
 
@@ -339,10 +339,10 @@ def driving_stereo(root: str | os.PathLike, weather: str = "cloudy", resolution:
 
 
 def _booster_gt(e: Entry) -> tuple[np.ndarray, np.ndarray]:
-    disp, _ = io.read_disparity(e.gt)
+    disp, _ = fileio.read_disparity(e.gt)
     if e.mask is None or not e.mask.is_file():
         raise DatasetError("mask_00.png is missing next to disp_00.npy", e.mask or e.gt)
-    m = io.read_mask(e.mask)
+    m = fileio.read_mask(e.mask)
     if m.shape != disp.shape:
         raise DatasetError(
             f"mask is {m.shape[1]}x{m.shape[0]} but the disparity is {disp.shape[1]}x{disp.shape[0]}", e.mask

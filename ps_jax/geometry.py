@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import io
+from . import fileio
 
 __all__ = [
     "Calibration",
@@ -43,7 +43,7 @@ DEPTH_PNG_SCALE = 1000.0
 
 
 class CalibrationError(ValueError):
-    """A calibration that cannot be read or makes no sense; ``problem`` and ``path`` as io.ImageReadError."""
+    """A calibration that cannot be read or makes no sense; ``problem`` and ``path`` as fileio.ImageReadError."""
 
     def __init__(self, problem: str, path: str | os.PathLike | None = None):
         self.problem = problem
@@ -272,7 +272,7 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray) -> None
               f"element vertex {len(rec)}\n"
               "property float x\nproperty float y\nproperty float z\n"
               "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
-    with io.atomic_write(path, "wb") as f:
+    with fileio.atomic_write(path, "wb") as f:
         f.write(header.encode("ascii"))
         f.write(rec.tobytes())
 
@@ -301,14 +301,14 @@ def write_depth(path: str | os.PathLike, depth: np.ndarray, fmt: str) -> int:
     did not fit (png16 beyond 65.535 m, written as 0)."""
     z = np.asarray(depth, dtype=np.float32)
     if fmt == "npy":
-        io.write_npy(path, z)
+        fileio.write_npy(path, z)
         return 0
     if fmt == "pfm":
-        io.write_pfm(path, np.where(np.isfinite(z), z, np.inf).astype(np.float32))
+        fileio.write_pfm(path, np.where(np.isfinite(z), z, np.inf).astype(np.float32))
         return 0
     if fmt == "png16":
         mm = np.round(np.where(np.isfinite(z), z, 0.0).astype(np.float64) * DEPTH_PNG_SCALE)
         over = mm > 65535
-        io.write_png(path, np.where(over | (mm < 1), 0, mm).astype(np.uint16))
+        fileio.write_png(path, np.where(over | (mm < 1), 0, mm).astype(np.uint16))
         return int(over.sum())
     raise ValueError(f"unknown depth format {fmt!r}; use {', '.join(DEPTH_FORMATS)}")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import io
+from . import fileio
 
 __all__ = [
     "kitti_path",
@@ -59,7 +59,7 @@ def write_kitti(out_dir: str | os.PathLike, name: str, disp: np.ndarray) -> Path
         ``[H, W]`` at the original image size.
     """
     path = kitti_path(out_dir, name)
-    io.write_kitti_png(path, _check_disp(disp))
+    fileio.write_kitti_png(path, _check_disp(disp))
     return path
 
 
@@ -99,16 +99,16 @@ def write_middlebury(
     ``method`` must be alphanumeric (the benchmark uses ``_s`` as a suffix).
     """
     pfm, txt = middlebury_paths(out_dir, scene, method, split, resolution)
-    io.write_pfm(pfm, _check_disp(disp))
-    io.write_text(txt, f"{float(seconds):.6f}\n")
+    fileio.write_pfm(pfm, _check_disp(disp))
+    fileio.write_text(txt, f"{float(seconds):.6f}\n")
     return pfm, txt
 
 
 def write_eth3d(out_dir: str | os.PathLike, scene: str, disp: np.ndarray, seconds: float) -> tuple[Path, Path]:
     """Write ``low_res_two_view/<scene>.pfm`` and ``<scene>.txt`` (``runtime <s>``)."""
     pfm, txt = eth3d_paths(out_dir, scene)
-    io.write_pfm(pfm, _check_disp(disp))
-    io.write_text(txt, f"runtime {float(seconds):.6f}\n")
+    fileio.write_pfm(pfm, _check_disp(disp))
+    fileio.write_text(txt, f"runtime {float(seconds):.6f}\n")
     return pfm, txt
 
 

@@ -9,7 +9,7 @@ from flax import traverse_util
 import pytest
 
 from ps_jax import bench
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 from ps_jax import convert
 from ps_jax.config import get_config
 from ps_jax.model import forward

@@ -19,7 +19,7 @@ import pytest
 import ps_jax
 from conftest import TINY, require_ref
 from ps_jax import cli
-from ps_jax import io
+from ps_jax import fileio
 
 
 # ---------------------------------------------------------------- stand-in model
@@ -97,11 +97,11 @@ def test_infer_pair_writes_all_formats_and_timings(tmp_path, capsys, fake):
     assert rc == 0, err
     assert fake.load_args == {"path": None, "preset": None, "max_disp": 256, "dtype": "bfloat16"}
     assert sorted(p.name for p in out.iterdir()) == ["l.npy", "l.pfm", "l_color.png", "l_disp16.png"]
-    np.testing.assert_array_equal(io.read_pfm(out / "l.pfm"), np.full((20, 30), 5.0, np.float32))
+    np.testing.assert_array_equal(fileio.read_pfm(out / "l.pfm"), np.full((20, 30), 5.0, np.float32))
     np.testing.assert_array_equal(np.load(out / "l.npy"), np.full((20, 30), 5.0, np.float32))
-    d16, valid = io.read_kitti_png(out / "l_disp16.png")
+    d16, valid = fileio.read_kitti_png(out / "l_disp16.png")
     assert (d16 == 5.0).all() and valid.all()
-    assert io.read_image(out / "l_color.png").shape == (20, 30, 3)
+    assert fileio.read_image(out / "l_color.png").shape == (20, 30, 3)
     # first call of the padded shape is compile time, then one timed rerun
     assert fake.calls == [((20, 30, 3), 3), ((20, 30, 3), 3)]
     assert "compile (first call, 32x32 padded):" in stdout
@@ -151,7 +151,7 @@ def test_infer_with_gt_error_map_and_scores(tmp_path, capsys, fake):
     gt = np.full((20, 30), 4.0, np.float32)
     gt[:, :10] = np.inf  # no GT there
     gt[0, 10:] = 9.0  # |5-9| = 4 > 3: outliers, 20 of 400 valid pixels
-    io.write_pfm(tmp_path / "gt.pfm", gt)
+    fileio.write_pfm(tmp_path / "gt.pfm", gt)
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, "infer", left, right, "--gt", tmp_path / "gt.pfm", "--out", out, "--no-retime")
     assert rc == 0, err
@@ -159,10 +159,10 @@ def test_infer_with_gt_error_map_and_scores(tmp_path, capsys, fake):
     # name from the scene folder because the file is im0
     name = tmp_path.name
     assert f"{name}: EPE {(380 * 1 + 20 * 4) / 400:.3f} px, Bad-3 5.00 %" in stdout
-    emap = io.read_image(out / f"{name}_error.png")
-    assert tuple(emap[5, 0]) == io.ERROR_COLORS["no_gt"]
-    assert tuple(emap[5, 20]) == io.ERROR_COLORS["good"]
-    assert tuple(emap[0, 20]) == io.ERROR_COLORS["outlier"]
+    emap = fileio.read_image(out / f"{name}_error.png")
+    assert tuple(emap[5, 0]) == fileio.ERROR_COLORS["no_gt"]
+    assert tuple(emap[5, 20]) == fileio.ERROR_COLORS["good"]
+    assert tuple(emap[0, 20]) == fileio.ERROR_COLORS["outlier"]
 
 
 def test_runner_compile_once_per_padded_shape():
@@ -252,7 +252,7 @@ def test_scene_without_right_image(tmp_path, capsys, fake):
 
 def test_gt_of_wrong_size(tmp_path, capsys, fake):
     left, right = _img(tmp_path / "l.png"), _img(tmp_path / "r.png")
-    io.write_pfm(tmp_path / "gt.pfm", np.zeros((10, 10), np.float32))
+    fileio.write_pfm(tmp_path / "gt.pfm", np.zeros((10, 10), np.float32))
     rc, _, err = _run(capsys, "infer", left, right, "--gt", tmp_path / "gt.pfm", "--out", tmp_path / "out")
     _assert_error(rc, err, "ground truth is 10x10 but the images are 30x20", tmp_path / "gt.pfm")
     assert not (tmp_path / "out").exists() and fake.calls == []
@@ -310,7 +310,7 @@ def test_failure_mid_run_keeps_only_complete_files(tmp_path, capsys, fake):
     rc, _, err = _run(capsys, "infer", tmp_path / "in", "--out", out, "--format", "pfm", "--color", "none")
     _assert_error(rc, err, "simulated failure", tmp_path / "in" / "B" / "im0.png")
     assert [p.name for p in out.iterdir()] == ["A.pfm"]
-    assert io.read_pfm(out / "A.pfm").shape == (20, 30)
+    assert fileio.read_pfm(out / "A.pfm").shape == (20, 30)
     _no_leftovers(tmp_path)
 
 
@@ -373,7 +373,7 @@ def test_eval_table_json_csv_and_outputs(tmp_path, capsys, fake):
         "pred/000000.pfm", "pred/000001.pfm",
         "submission/disp_0/000000_10.png", "submission/disp_0/000001_10.png",
     ]
-    np.testing.assert_array_equal(io.read_pfm(k / "pred" / "000000.pfm"), np.full((20, 30), 5.0, np.float32))
+    np.testing.assert_array_equal(fileio.read_pfm(k / "pred" / "000000.pfm"), np.full((20, 30), 5.0, np.float32))
     _no_leftovers(out)
 
 
@@ -429,20 +429,20 @@ def test_load_motorcycle(motorcycle):
 
 def test_real_infer_motorcycle(tmp_path, capsys, tiny_ckpt, motorcycle):
     left, right, gt = motorcycle
-    io.write_png(tmp_path / "left.png", left)
-    io.write_png(tmp_path / "right.png", right)
-    io.write_pfm(tmp_path / "gt.pfm", gt)
+    fileio.write_png(tmp_path / "left.png", left)
+    fileio.write_png(tmp_path / "right.png", right)
+    fileio.write_pfm(tmp_path / "gt.pfm", gt)
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, "infer", "--checkpoint", tiny_ckpt, "--iters", 2, "--format", "pfm,png16,npy",
                            "--gt", tmp_path / "gt.pfm", tmp_path / "left.png", tmp_path / "right.png", "--out", out)
     assert rc == 0, err
-    d = io.read_pfm(out / "left.pfm")
+    d = fileio.read_pfm(out / "left.pfm")
     assert d.shape == (500, 741) and np.isfinite(d).all()
     np.testing.assert_array_equal(np.load(out / "left.npy"), d)
-    d16, _ = io.read_kitti_png(out / "left_disp16.png")
+    d16, _ = fileio.read_kitti_png(out / "left_disp16.png")
     assert d16.shape == (500, 741) and np.abs(d16 - np.clip(d, 1 / 256, None)).max() <= 0.5 / 256 + 1e-6
-    assert io.read_image(out / "left_color.png").shape == (500, 741, 3)
-    assert io.read_image(out / "left_error.png").shape == (500, 741, 3)
+    assert fileio.read_image(out / "left_color.png").shape == (500, 741, 3)
+    assert fileio.read_image(out / "left_error.png").shape == (500, 741, 3)
     assert "compile (first call, 512x768 padded):" in stdout
     assert re.search(r"time per pair, excluding compile: \d+\.\d+ s", stdout)
     assert re.search(r"left: EPE \d+\.\d+ px, Bad-3 \d+\.\d+ %", stdout)
@@ -456,7 +456,7 @@ def test_real_demo(tmp_path, capsys, tiny_ckpt, motorcycle):
     assert sorted(p.name for p in out.iterdir()) == [
         "motorcycle.pfm", "motorcycle_color.png", "motorcycle_disp16.png", "motorcycle_error.png",
     ]
-    d = io.read_pfm(out / "motorcycle.pfm")
+    d = fileio.read_pfm(out / "motorcycle.pfm")
     assert d.shape == (500, 741) and np.isfinite(d).all()
     m = re.search(r"EPE: (\d+\.\d+) px, Bad-2: (\d+\.\d+) %", stdout)
     assert m and float(m.group(1)) >= 0 and 0 <= float(m.group(2)) <= 100
@@ -472,8 +472,8 @@ def test_real_checkpoint_that_does_not_fit(tmp_path, capsys, tiny_ckpt, motorcyc
     bad = tmp_path / "bad.safetensors"
     save_file(tensors, str(bad), metadata={"format": "pt"})
     left, right, _ = motorcycle
-    io.write_png(tmp_path / "l.png", left)
-    io.write_png(tmp_path / "r.png", right)
+    fileio.write_png(tmp_path / "l.png", left)
+    fileio.write_png(tmp_path / "r.png", right)
     rc, _, err = _run(capsys, "infer", "--checkpoint", bad, tmp_path / "l.png", tmp_path / "r.png",
                       "--out", tmp_path / "out")
     _assert_error(rc, err, bad)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ps_jax import io
+from ps_jax import fileio
 
 ROOT = Path(__file__).resolve().parents[1]
 STANDIN = ROOT / "tests" / "standin_cli.py"
@@ -134,7 +134,7 @@ def test_bad_ground_truth_stops_before_the_model_or_is_skipped(tmp_path):
     for s, seed in (("A", 0), ("B", 1), ("C", 2)):
         img(tmp_path / "in" / s / "im0.png", seed=seed)
         img(tmp_path / "in" / s / "im1.png", seed=seed)
-        io.write_pfm(tmp_path / "gt" / f"{s}.pfm", np.full((20, 30), 4.0, np.float32))
+        fileio.write_pfm(tmp_path / "gt" / f"{s}.pfm", np.full((20, 30), 4.0, np.float32))
     (tmp_path / "gt" / "B.pfm").write_bytes(b"Pf\n30 20\n-1.0\n" + b"\0" * 10)  # truncated
     out = tmp_path / "out"
     argv = ["infer", tmp_path / "in", "--gt", tmp_path / "gt", "--out", out, "--format", "pfm", "--color", "none"]
@@ -273,7 +273,7 @@ def test_middlebury_scene_name_refused_before_the_run(tmp_path):
     for scene in ("Piano", "My Scene"):
         img(base / scene / "im0.png")
         img(base / scene / "im1.png")
-        io.write_pfm(base / scene / "disp0GT.pfm", np.full((20, 30), 4.0, np.float32))
+        fileio.write_pfm(base / scene / "disp0GT.pfm", np.full((20, 30), 4.0, np.float32))
         cv2.imwrite(str(base / scene / "mask0nocc.png"), np.full((20, 30), 255, np.uint8))
     rc, _, err, calls = run_cli(tmp_path, "eval", "--dataset", "Middlebury", "--root", tmp_path / "mb",
                                 "--out", tmp_path / "res", "--submission", "middlebury")

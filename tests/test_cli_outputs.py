@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import ps_jax
-from ps_jax import cli, colormap, geometry, io
+from ps_jax import cli, colormap, fileio, geometry
 
 MIDDLEBURY_CALIB = """cam0=[4161.221 0 1445.577; 0 4161.221 984.686; 0 0 1]
 cam1=[4161.221 0 1654.636; 0 4161.221 984.686; 0 0 1]
@@ -150,7 +150,7 @@ def test_depth_and_ply_from_intrinsics(tmp_path, capsys, model):
     z = np.load(out / "l_depth.npy")
     assert np.isnan(z[:, :2]).all()
     np.testing.assert_allclose(z[:, 2:], want[:, 2:], rtol=1e-6)
-    zp = io.read_pfm(out / "l_depth.pfm")
+    zp = fileio.read_pfm(out / "l_depth.pfm")
     assert np.isinf(zp[:, :2]).all()
     np.testing.assert_allclose(zp[:, 2:], want[:, 2:], rtol=1e-6)
     mm = cv2.imread(str(out / "l_depth16.png"), cv2.IMREAD_UNCHANGED)
@@ -201,7 +201,7 @@ def test_middlebury_scene_calib_and_gt_beside_the_images(tmp_path, capsys, model
     _img(scene / "im0.png")
     _img(scene / "im1.png", seed=1)
     (scene / "calib.txt").write_text(MIDDLEBURY_CALIB.replace("width=2880", "width=30"))
-    io.write_pfm(scene / "disp0GT.pfm", np.full((20, 30), 9.0, np.float32))
+    fileio.write_pfm(scene / "disp0GT.pfm", np.full((20, 30), 9.0, np.float32))
     model.offset = 10.0
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, "infer", scene, "--out", out, "--depth", "--format", "none", "--color", "none")
@@ -261,7 +261,7 @@ def test_gt_matched_by_name_not_order(tmp_path, capsys, model):
         _img(tmp_path / "L" / f"{n}.png")
         _img(tmp_path / "R" / f"{n}.png", seed=1)
     for n, v in (("a", 0.0), ("b", 4.0), ("c", 7.0)):  # an extra file; sorted order would pair b with a
-        io.write_pfm(tmp_path / "gt" / f"{n}.pfm", np.full((20, 30), v, np.float32))
+        fileio.write_pfm(tmp_path / "gt" / f"{n}.pfm", np.full((20, 30), v, np.float32))
     model.offset = 5.0
     rc, stdout, err = _run(capsys, "infer", tmp_path / "L", tmp_path / "R", "--gt", tmp_path / "gt",
                            "--out", tmp_path / "o", "--format", "none", "--color", "none")
@@ -284,12 +284,12 @@ def test_color_range_options(tmp_path, capsys, model):
     rc, _, err = _run(capsys, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out", tmp_path / "a",
                       "--format", "none", "--vmin", 10, "--vmax", 20)
     assert rc == 0, err
-    np.testing.assert_array_equal(io.read_image(tmp_path / "a" / "l_color.png"),
-                                  io.colorize(disp, vmin=10, vmax=20))
+    np.testing.assert_array_equal(fileio.read_image(tmp_path / "a" / "l_color.png"),
+                                  fileio.colorize(disp, vmin=10, vmax=20))
     rc, _, _ = _run(capsys, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out", tmp_path / "b",
                     "--format", "none")
     lo, hi = np.percentile(disp, [1, 99])
-    np.testing.assert_array_equal(io.read_image(tmp_path / "b" / "l_color.png"), io.colorize(disp, vmin=lo, vmax=hi))
+    np.testing.assert_array_equal(fileio.read_image(tmp_path / "b" / "l_color.png"), fileio.colorize(disp, vmin=lo, vmax=hi))
     assert (lo, hi) == colormap.color_range(disp)
     # one outlier does not set the range
     spiky = np.linspace(0, 10, 1000)
@@ -304,9 +304,9 @@ def test_color_range_options(tmp_path, capsys, model):
     # colour bar: 64 px more, the picture itself unchanged
     rc, _, _ = _run(capsys, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out", tmp_path / "c",
                     "--format", "none", "--colorbar", "--vmin", 0, "--vmax", 29)
-    pic = io.read_image(tmp_path / "c" / "l_color.png")
+    pic = fileio.read_image(tmp_path / "c" / "l_color.png")
     assert pic.shape == (20, 94, 3)
-    np.testing.assert_array_equal(pic[:, :30], io.colorize(disp, vmin=0, vmax=29))
+    np.testing.assert_array_equal(pic[:, :30], fileio.colorize(disp, vmin=0, vmax=29))
 
 
 def test_side_by_side_and_log_error(tmp_path, capsys, model):
@@ -315,18 +315,18 @@ def test_side_by_side_and_log_error(tmp_path, capsys, model):
     _img(tmp_path / "r.png", seed=1)
     g = np.full((20, 30), 5.0, np.float32)
     g[:, 10:] = 9.0  # error 4 px at gt 9: above 3 px and 5 % -> normalised min(4/3, 4/0.45) = 1.33
-    io.write_pfm(tmp_path / "gt.pfm", g)
+    fileio.write_pfm(tmp_path / "gt.pfm", g)
     out = tmp_path / "out"
     rc, _, err = _run(capsys, "infer", tmp_path / "l.png", tmp_path / "r.png", "--gt", tmp_path / "gt.pfm",
                       "--out", out, "--format", "none", "--side-by-side", "--log-error")
     assert rc == 0, err
     assert sorted(p.name for p in out.iterdir()) == ["l_color.png", "l_error.png", "l_error_log.png", "l_side.png"]
-    log = io.read_image(out / "l_error_log.png")
+    log = fileio.read_image(out / "l_error_log.png")
     assert tuple(log[0, 0]) == colormap.KITTI_LOG_COLORS[0][2:] and tuple(log[0, 20]) == (254, 224, 144)
-    side = io.read_image(out / "l_side.png")
+    side = fileio.read_image(out / "l_side.png")
     assert side.shape == (20, 3 * 30 + 2 * 4, 3)
     np.testing.assert_array_equal(side[:, :30], left)
-    np.testing.assert_array_equal(side[:, 34:64], io.read_image(out / "l_color.png"))
+    np.testing.assert_array_equal(side[:, 34:64], fileio.read_image(out / "l_color.png"))
     np.testing.assert_array_equal(side[:, 68:], log)
     assert (side[:, 30:34] == 255).all()
 
@@ -377,7 +377,7 @@ def _middeval3(root, res, scenes=("Piano", "Vintage"), h=20, w=30):
         gt = np.full((h, w), 40.0, np.float32)
         gt[:, :10] = 100.0  # |10 - 100| = 90: > 3 px and > 5 %; |10 - 40| = 30 too; rows 0..4 exact
         gt[:5] = 10.0
-        io.write_pfm(d / "disp0GT.pfm", gt)
+        fileio.write_pfm(d / "disp0GT.pfm", gt)
         cv2.imwrite(str(d / "mask0nocc.png"), np.full((h, w), 255, np.uint8))
 
 
@@ -476,7 +476,7 @@ def test_demo_runs_once_unless_timing_is_asked(tmp_path, capsys, model, monkeypa
     rc, stdout, _ = _run(capsys, "demo", "--out", tmp_path / "d2", "--time", "--side-by-side")
     assert rc == 0 and len(model.shapes) == 3
     assert re.search(r"time per pair, excluding compile: \d+\.\d+ s \(mean of 1", stdout)
-    assert io.read_image(tmp_path / "d2" / "motorcycle_side.png").shape == (20, 98, 3)
+    assert fileio.read_image(tmp_path / "d2" / "motorcycle_side.png").shape == (20, 98, 3)
 
 
 def test_per_pair_lines_in_logs_and_eta_without_compile(tmp_path, capsys, model):

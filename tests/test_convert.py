@@ -9,7 +9,7 @@ import pytest
 from flax import traverse_util
 
 from conftest import REF, ROOT, require_ref, subprocess_env
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ps_jax import datasets as D
-from ps_jax import io
+from ps_jax import fileio
 
 H, W = 6, 8
 
@@ -123,7 +123,7 @@ def _mb_scene(folder, seed, gray=False):
 
 def _write_gt(folder, gt_name, gt, m):
     folder.mkdir(parents=True, exist_ok=True)
-    io.write_pfm(folder / gt_name, gt)
+    fileio.write_pfm(folder / gt_name, gt)
     _gray_png(folder / "mask0nocc.png", m)
 
 
@@ -162,7 +162,7 @@ def test_middeval3_test_split_and_missing_mask(tmp_path):
     assert s.name == "Australia" and s.disp is None
     folder = tmp_path / "MiddEval3" / "trainingQ" / "Motorcycle"
     _mb_scene(folder, 1)
-    io.write_pfm(folder / "disp0GT.pfm", _pfm_gt(1))
+    fileio.write_pfm(folder / "disp0GT.pfm", _pfm_gt(1))
     ds = D.middlebury(tmp_path, resolution="Q")
     with pytest.raises(D.DatasetError, match="mask0nocc.png is missing") as e:
         ds[0]
@@ -326,7 +326,7 @@ def test_ground_truth_formats_are_checked(tmp_path):
     _png(base / "image_2" / "000000_10.png", _rgb(0))
     _png(base / "image_3" / "000000_10.png", _rgb(1))
     _gray_png(base / "disp_occ_0" / "000000_10.png", (_sparse_u16(0) // 256).astype(np.uint8))
-    with pytest.raises(io.ImageReadError, match="an 8-bit PNG is not a disparity map") as e:
+    with pytest.raises(fileio.ImageReadError, match="an 8-bit PNG is not a disparity map") as e:
         D.kitti(tmp_path / "k")[0]
     assert e.value.path == str(base / "disp_occ_0" / "000000_10.png")
     # a 16-bit Middlebury mask: its 255/128/0 codes would mark nothing non-occluded
@@ -345,5 +345,5 @@ def test_dataset_pixel_cap(tmp_path):
     ds = D.kitti(tmp_path, split="testing")
     assert ds[0].left.shape == (H, W, 3)
     ds.max_pixels = H * W - 1
-    with pytest.raises(io.ImageReadError, match=f"image is {W}x{H}"):
+    with pytest.raises(fileio.ImageReadError, match=f"image is {W}x{H}"):
         ds[0]

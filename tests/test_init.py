@@ -7,7 +7,7 @@ import numpy as np
 from flax import traverse_util
 import pytest
 
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 from ps_jax.config import get_config
 

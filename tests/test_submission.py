@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ps_jax import io
+from ps_jax import fileio
 from ps_jax import submission as S
 
 
@@ -20,7 +20,7 @@ def test_kitti(tmp_path):
     assert raw.dtype == np.uint16 and raw.shape == (5, 7)
     np.testing.assert_array_equal(raw, np.round(d.astype(np.float64) * 256).astype(np.uint16))
     assert S.kitti_path(tmp_path, "000003_10") == p  # no doubled suffix
-    back, valid = io.read_kitti_png(p)
+    back, valid = fileio.read_kitti_png(p)
     assert np.abs(back - d).max() <= 0.5 / 256 and valid.min() == 1.0
 
 
@@ -35,7 +35,7 @@ def test_middlebury(tmp_path):
     pfm, txt = S.write_middlebury(tmp_path, "Adirondack", d, 0.4321, method="PSJax", split="test", resolution="F")
     assert pfm == tmp_path / "testF" / "Adirondack" / "disp0PSJax.pfm"
     assert txt == tmp_path / "testF" / "Adirondack" / "timePSJax.txt"
-    np.testing.assert_array_equal(io.read_pfm(pfm), d)
+    np.testing.assert_array_equal(fileio.read_pfm(pfm), d)
     text = txt.read_text()
     assert float(text) == pytest.approx(0.4321) and text.strip() == "0.432100"
     default_pfm, _ = S.write_middlebury(tmp_path, "Piano", d, 1.0)
@@ -58,7 +58,7 @@ def test_eth3d(tmp_path):
     pfm, txt = S.write_eth3d(tmp_path, "delivery_area_1l", d, 0.25)
     assert pfm == tmp_path / "low_res_two_view" / "delivery_area_1l.pfm"
     assert txt == tmp_path / "low_res_two_view" / "delivery_area_1l.txt"
-    np.testing.assert_array_equal(io.read_pfm(pfm), d)
+    np.testing.assert_array_equal(fileio.read_pfm(pfm), d)
     key, value = txt.read_text().split()
     assert key == "runtime" and float(value) == 0.25
     assert len(txt.read_text().splitlines()) == 1

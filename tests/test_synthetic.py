@@ -115,7 +115,7 @@ def test_photo_scenes_match_exactly_and_show_photos():
 def test_photo_errors_name_the_problem(tmp_path):
     import pytest
 
-    from ps_jax.io import ImageReadError
+    from ps_jax.fileio import ImageReadError
     from train.data.synthetic import load_photos
 
     missing = tmp_path / "nope.png"

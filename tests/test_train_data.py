@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ps_jax import io as psio
+from ps_jax import fileio
 from train.data import readers
 from train.data.readers import FileDataset, build_mix
 
@@ -18,7 +18,7 @@ def _img(path, seed=0):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     im = np.random.default_rng(seed).integers(0, 256, (H, W, 3), dtype=np.uint8)
     if path.endswith(".png"):
-        psio.write_png(path, im)
+        fileio.write_png(path, im)
     else:
         cv2.imwrite(path, im[:, :, ::-1])
     return im
@@ -43,7 +43,7 @@ def test_sceneflow(tmp_path):
         im = _img(os.path.join(root, rel), k)
         _img(os.path.join(root, rel.replace("left", "right")), k + 10)
         d = np.random.default_rng(k).uniform(-1, 50, (H, W)).astype(np.float32)
-        psio.write_pfm(os.path.join(root, rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm")), d)
+        fileio.write_pfm(os.path.join(root, rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm")), d)
         gts.append((im, d))
     samples = readers.sceneflow(root)
     assert len(samples) == 3
@@ -65,7 +65,7 @@ def test_foundation_stereo(tmp_path):
     _img(str(base / "left/rgb/000.jpg"))
     _img(str(base / "right/rgb/000.jpg"))
     os.makedirs(base / "left/disparity")
-    psio.write_png(str(base / "left/disparity/000.png"), rgb)  # RGB-encoded disparity
+    fileio.write_png(str(base / "left/disparity/000.png"), rgb)  # RGB-encoded disparity
     (s,) = readers.foundation_stereo(str(tmp_path))
     out = readers.load(s)
     r, g, b = (rgb[..., i].astype(np.float64) for i in range(3))

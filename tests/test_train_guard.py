@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ps_jax import io as psio
+from ps_jax import fileio
 from train.data import readers
 from train.data.loader import BadSample, Loader
 
@@ -35,8 +35,8 @@ def _sceneflow_tree(root, n=6, h=16, w=24):
     for i in range(n):
         rel = f"frames_finalpass/TRAIN/A/{i:04d}/left/0001.png"
         for side in ("left", "right"):
-            psio.write_png(root / rel.replace("left", side), rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
-        psio.write_pfm(root / rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm"),
+            fileio.write_png(root / rel.replace("left", side), rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+        fileio.write_pfm(root / rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm"),
                        rng.uniform(1, 8, (h, w)).astype(np.float32))
     return readers.sceneflow(str(root))
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, _golden, _tiny_params, nhwc, rel_err, subprocess_env
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 from ps_jax.loss import sequence_loss
 from ps_jax.model import forward
 
@@ -94,7 +94,7 @@ _F64 = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, "tests")
     import conftest, test_train_mode as T
-    from ps_jax import checkpoint as ck
+    from ps_jax import torch_layout as ck
     params, cfg = conftest._tiny_params()
     object.__setattr__(cfg, "dtype", "float64")  # the config only offers float32 / bfloat16
     params = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)

@@ -22,7 +22,7 @@ import pytest
 
 from flax import traverse_util
 
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 
 from conftest import ROOT, TINY, nhwc, rel_err, require_ref, subprocess_env
 

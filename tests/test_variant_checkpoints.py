@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import ps_jax
-from ps_jax import checkpoint as ck
+from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 from ps_jax.config import PRESETS
 

@@ -1,4 +1,5 @@
-"""Training checkpoints (orbax) and a SIGTERM handler.
+"""Training-state checkpoints (orbax: params, optimizer, loader position) and a
+SIGTERM handler; model weight files are `ps_jax/convert.py`.
 
 A checkpoint ``<dir>/<step>/`` holds the items ``state`` (step, trainable params,
 optimizer state, RNG key data), ``const`` (the leaves held fixed: frozen and

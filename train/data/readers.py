@@ -19,7 +19,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from ps_jax import io as psio
+from ps_jax import fileio
 
 __all__ = [
     "Sample", "FileDataset", "READERS", "MIXES", "build_mix",
@@ -47,8 +47,8 @@ def load(sample: Sample) -> dict:
     """Read a sample: left/right uint8 [H, W, 3] RGB, disp/valid float32 [H, W], flags."""
     disp, valid = sample.decode(sample.disp)
     return {
-        "left": psio.read_image(sample.left),
-        "right": psio.read_image(sample.right),
+        "left": fileio.read_image(sample.left),
+        "right": fileio.read_image(sample.right),
         "disp": np.asarray(disp, np.float32),
         "valid": np.asarray(valid, np.float32),
         "sparse": sample.sparse,
@@ -90,18 +90,18 @@ def _positive(disp):
 def _read_u16(path):
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise psio.ImageReadError("cannot decode image", path)
+        raise fileio.ImageReadError("cannot decode image", path)
     return raw
 
 
 def decode_pfm(path):
     """Scene Flow PFM; valid = disp > 0."""
-    return _positive(psio.read_pfm(path))
+    return _positive(fileio.read_pfm(path))
 
 
 def decode_rgb_disparity(path):
     """FoundationStereo RGB PNG: (R*255*255 + G*255 + B) / 1000."""
-    rgb = psio.read_image(path).astype(np.float64)
+    rgb = fileio.read_image(path).astype(np.float64)
     return _positive(((rgb[..., 0] * 255 * 255 + rgb[..., 1] * 255 + rgb[..., 2]) / 1000.0).astype(np.float32))
 
 
@@ -136,7 +136,7 @@ def decode_vkitti2(path):
 
 def decode_kitti(path):
     """KITTI uint16 PNG / 256, 0 = no ground truth."""
-    return psio.read_kitti_png(path)
+    return fileio.read_kitti_png(path)
 
 
 # ---------------------------------------------------------------------------

@@ -43,7 +43,7 @@ def load_photos(source):
     """"skimage" or a sequence of image paths -> tuple of uint8 [h, w, 3] arrays."""
     import cv2
 
-    from ps_jax.io import read_image
+    from ps_jax.fileio import read_image
 
     if isinstance(source, str) and source == "skimage":
         try:

@@ -1,4 +1,5 @@
-"""Official PyTorch checkpoints <-> Flax params.
+"""The key layout between PyTorch state_dicts and Flax params (no file reading:
+that is `convert.py`).
 
 One rule table maps a state_dict key to a Flax path: dotted names with the
 Sequential/ModuleList indices merged into the preceding name (`stem.0.1.conv.weight`
