@@ -35,7 +35,7 @@ from . import datasets as ds_mod
 from . import geometry
 from . import fileio
 from . import metrics as metrics_mod
-from . import provenance
+from . import protocol, provenance
 from . import submission as sub_mod
 
 PROG = "ps-jax"
@@ -993,7 +993,7 @@ def _parse_roots(values: Sequence[str], names: Sequence[str]) -> dict[str, Path]
         key, sep, rest = v.partition("=")
         if sep and not Path(v).exists():
             try:
-                named[ds_mod.get_config(key).name] = Path(rest)
+                named[protocol.eval_config(key).name] = Path(rest)
             except ValueError as e:
                 raise CLIError(f"--root {v}: {e}") from None
         else:
@@ -1040,7 +1040,7 @@ def _default_checkpoint(args) -> str | None:
 
 def cmd_eval(args) -> int:
     try:
-        names = [_with_resolution(ds_mod.get_config(n.strip()).name, args.resolution)
+        names = [_with_resolution(protocol.eval_config(n.strip()).name, args.resolution)
                  for n in args.dataset.split(",") if n.strip()]
     except ValueError as e:
         raise CLIError(str(e)) from None
@@ -1061,7 +1061,7 @@ def cmd_eval(args) -> int:
     built = []
     for n in names:
         try:
-            d = ds_mod.build(n, roots[n], mask=args.mask, split=args.split)
+            d = protocol.build(n, roots[n], mask=args.mask, split=args.split)
         except ds_mod.DatasetError:
             raise
         except ValueError as e:
@@ -1073,7 +1073,7 @@ def cmd_eval(args) -> int:
     planned, inputs = [], []
     for n, dataset in zip(names, built):
         entries = dataset.entries[: args.limit] if args.limit else dataset.entries
-        cfg = ds_mod.get_config(n)
+        cfg = protocol.eval_config(n)
         for e in entries:
             inputs.extend(p for p in (e.left, e.right, e.gt, e.mask) if p is not None)
         if out is None:
@@ -1129,7 +1129,7 @@ def cmd_eval(args) -> int:
     results = {}
     rows = []
     for n, dataset, keep in zip(names, built, todo):
-        cfg = ds_mod.get_config(n)
+        cfg = protocol.eval_config(n)
         thr = args.threshold if args.threshold is not None else cfg.threshold
         mask = (args.mask or cfg.mask) if cfg.mask else None
         acc = metrics_mod.MetricAccumulator(thr, eval_max)
@@ -1353,9 +1353,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("eval", help="evaluate on benchmark datasets (original protocol)",
-                       description="Datasets: " + ", ".join(ds_mod.EVAL_CONFIGS))
+                       description="Datasets: " + ", ".join(protocol.EVAL_CONFIGS))
     _model_args(p)
-    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(ds_mod.EVAL_CONFIGS)
+    p.add_argument("--dataset", required=True, help="comma list of " + ", ".join(protocol.EVAL_CONFIGS)
                    + " (Middlebury is MiddEval3 at H; MiddleburyF/H/Q pick the resolution)")
     p.add_argument("--resolution", choices=ds_mod.MIDDEVAL3_RESOLUTIONS, default=None,
                    help="MiddEval3 resolution for --dataset Middlebury: F (full), H (half, default) or Q (quarter)")

@@ -6,9 +6,8 @@ files that already exist at that size. A sample is
 ``uint8 [H, W, 3]`` RGB and ``disp``/``valid`` ``float32 [H, W]`` (``valid``
 is 0/1). Splits without ground truth give ``disp = valid = None``.
 
-:data:`EVAL_CONFIGS` lists the evaluation settings of the original protocol
-(dataset, mask, Bad threshold); :func:`build` makes a dataset from a config
-name and a root folder.
+The evaluation settings of each benchmark (mask, Bad threshold) are in
+``protocol.py``.
 """
 
 from __future__ import annotations
@@ -33,10 +32,8 @@ __all__ = [
     "eth3d",
     "driving_stereo",
     "booster",
-    "EvalConfig",
-    "EVAL_CONFIGS",
-    "get_config",
-    "build",
+    "MIDDEVAL3_RESOLUTIONS",
+    "DRIVINGSTEREO_WEATHERS",
 ]
 
 
@@ -375,88 +372,3 @@ def booster(root: str | os.PathLike, split: str = "train", light: str = "balance
             raise DatasetError("scene has no disp_00.npy", gt)
         entries.append(Entry(n, l, r, gt, scene / "mask_00.png"))
     return StereoDataset("Booster", root, entries, _booster_gt)
-
-
-# ---------------------------------------------------------------------------
-# evaluation registry
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """One evaluation setting of the original protocol.
-
-    ``mask`` is None for datasets whose validity has no all/noc switch.
-    ``root`` describes the folder :func:`build` expects.
-    """
-
-    name: str
-    loader: Callable[..., StereoDataset]
-    kwargs: dict
-    threshold: float
-    mask: str | None
-    root: str
-
-
-EVAL_CONFIGS: dict[str, EvalConfig] = {
-    c.name: c
-    for c in [
-        EvalConfig("KITTI2012", kitti, {"year": "2012"}, 3.0, "all", "KITTI root holding 2012/"),
-        EvalConfig("KITTI2015", kitti, {"year": "2015"}, 3.0, "all", "KITTI root holding 2015/"),
-        EvalConfig(
-            "Middlebury", middlebury, {"year": "MiddEval3", "resolution": "H"}, 2.0, "noc",
-            "Middlebury root holding MiddEval3/",
-        ),
-        *[
-            EvalConfig(
-                f"Middlebury{r}", middlebury, {"year": "MiddEval3", "resolution": r}, 2.0, "noc",
-                f"Middlebury root holding MiddEval3/ (training{r}/)",
-            )
-            for r in MIDDEVAL3_RESOLUTIONS
-        ],
-        EvalConfig("Middlebury2021", middlebury, {"year": "2021"}, 2.0, "noc", "Middlebury root holding 2021/"),
-        EvalConfig("ETH3D", eth3d, {}, 1.0, "noc", "ETH3D root holding two_view_training/"),
-        *[
-            EvalConfig(
-                f"DrivingStereo{w.capitalize()}", driving_stereo, {"weather": w, "resolution": "H"}, 3.0, None,
-                f"DrivingStereo root holding {w}/",
-            )
-            for w in DRIVINGSTEREO_WEATHERS
-        ],
-        EvalConfig("BoosterQ", booster, {"split": "train", "light": "balanced"}, 2.0, None,
-                   "quarter-resolution Booster root holding train/"),
-    ]
-}
-
-
-def get_config(name: str) -> EvalConfig:
-    """Look up an evaluation config by name (case-insensitive)."""
-    by_lower = {k.lower(): v for k, v in EVAL_CONFIGS.items()}
-    try:
-        return by_lower[name.lower()]
-    except KeyError:
-        raise ValueError(f"unknown dataset {name!r}; choose from {', '.join(EVAL_CONFIGS)}") from None
-
-
-def build(name: str, root: str | os.PathLike, mask: str | None = None, split: str | None = None) -> StereoDataset:
-    """Make the dataset of evaluation config ``name`` under ``root``.
-
-    Parameters
-    ----------
-    mask : {"all", "noc"}, optional
-        Overrides the config's mask where the dataset has the switch
-        (KITTI, Middlebury, ETH3D); ignored otherwise.
-    split : str, optional
-        Overrides the split (e.g. ``"testing"`` for KITTI, ``"test"`` for
-        MiddEval3/ETH3D), giving samples without GT.
-    """
-    cfg = get_config(name)
-    kwargs = dict(cfg.kwargs)
-    if cfg.mask is not None:
-        kwargs["mask"] = mask or cfg.mask
-    if split is not None:
-        if cfg.loader is driving_stereo:
-            raise ValueError(f"{cfg.name} has no split option")
-        kwargs["split"] = split
-    ds = cfg.loader(root, **kwargs)
-    ds.name = cfg.name
-    return ds

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from ps_jax import datasets as D
+from ps_jax import protocol
 from ps_jax import fileio
 
 H, W = 6, 8
@@ -176,7 +177,7 @@ def test_middlebury2021(tmp_path):
         left, gt, m = _mb_scene(folder, i)
         _write_gt(folder, "disp0.pfm", gt, m)
         want[scene] = (left, gt, m)
-    ds = D.build("Middlebury2021", tmp_path)
+    ds = protocol.build("Middlebury2021", tmp_path)
     assert ds.name == "Middlebury2021"
     _check_mb(ds, want)
     for s in ds:
@@ -246,7 +247,7 @@ def test_booster_images_share_scene_gt(tmp_path):
         m[2, 2] = 1
         _gray_png(folder / "mask_00.png", m)
         want[scene] = (disp, m)
-    ds = D.build("BoosterQ", tmp_path)
+    ds = protocol.build("BoosterQ", tmp_path)
     assert len(ds) == 6
     names = [s.name for s in ds]
     assert names == [f"{sc}/im{k}" for sc in ("Bathroom", "Bedroom") for k in range(3)]
@@ -288,36 +289,6 @@ def test_size_mismatches(tmp_path):
     _gray_png(base / "disp_occ_0" / "000000_10.png", _sparse_u16(0, h=H + 1))
     with pytest.raises(D.DatasetError, match=f"ground truth is {W}x{H + 1} but the image is {W}x{H}"):
         D.kitti(tmp_path)[0]
-
-
-def test_registry_defaults():
-    expect = {
-        "KITTI2012": ("all", 3.0), "KITTI2015": ("all", 3.0),
-        "Middlebury": ("noc", 2.0), "MiddleburyF": ("noc", 2.0), "MiddleburyH": ("noc", 2.0),
-        "MiddleburyQ": ("noc", 2.0), "Middlebury2021": ("noc", 2.0), "ETH3D": ("noc", 1.0),
-        "DrivingStereoCloudy": (None, 3.0), "DrivingStereoFoggy": (None, 3.0),
-        "DrivingStereoRainy": (None, 3.0), "DrivingStereoSunny": (None, 3.0),
-        "BoosterQ": (None, 2.0),
-    }
-    assert {k: (c.mask, c.threshold) for k, c in D.EVAL_CONFIGS.items()} == expect
-    assert D.get_config("kitti2015").name == "KITTI2015"
-    assert D.EVAL_CONFIGS["Middlebury"].kwargs == {"year": "MiddEval3", "resolution": "H"}
-    for r in "FHQ":
-        assert D.EVAL_CONFIGS[f"Middlebury{r}"].kwargs == {"year": "MiddEval3", "resolution": r}
-    assert all(c.kwargs.get("resolution") == "H" for k, c in D.EVAL_CONFIGS.items() if k.startswith("Driving"))
-    with pytest.raises(ValueError, match="unknown dataset"):
-        D.get_config("Sintel")
-
-
-def test_build_mask_override(tmp_path):
-    folder = tmp_path / "MiddEval3" / "trainingH" / "Jadeplant"
-    left, gt, m = _mb_scene(folder, 3)
-    _write_gt(folder, "disp0GT.pfm", gt, m)
-    noc = D.build("Middlebury", tmp_path)[0].valid
-    all_ = D.build("Middlebury", tmp_path, mask="all")[0].valid
-    assert noc.sum() == ((m == 255) & np.isfinite(gt)).sum()
-    assert all_.sum() == ((m > 0) & np.isfinite(gt)).sum()
-    assert all_.sum() > noc.sum()
 
 
 def test_ground_truth_formats_are_checked(tmp_path):

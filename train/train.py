@@ -182,7 +182,7 @@ def build_loader(tc, step):
 def validate(tc, params, mcfg):
     """EPE / Bad-x on the held-out synthetic pairs and every val set whose root exists.
     -> dict 'val/<name>/epe', 'val/<name>/bad<thr>', 'val/mean_epe'."""
-    from ps_jax import datasets
+    from ps_jax import protocol
     from ps_jax.api import Model
     from ps_jax.metrics import MetricAccumulator
 
@@ -207,9 +207,9 @@ def validate(tc, params, mcfg):
     for name, root in tc.val_sets:
         if not Path(root).is_dir():
             continue
-        ds = datasets.build(name, root)
+        ds = protocol.build(name, root)
         score(name, ((s.left, s.right, s.disp, s.valid) for s in ds if s.disp is not None),
-              datasets.get_config(name).threshold)
+              protocol.eval_config(name).threshold)
     if epes:
         out["val/mean_epe"] = float(np.mean(epes))
     return out
