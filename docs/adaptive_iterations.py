@@ -36,7 +36,7 @@ def main(argv=None):
     ap.add_argument("--pairs", type=int, default=8, help="held-out synthetic pairs (256x512)")
     a = ap.parse_args(argv)
     import ps_jax
-    from ps_jax.cli import load_motorcycle
+    from ps_jax.examples import load_motorcycle
     from ps_jax.metrics import image_metrics
     from train.data.synthetic import SyntheticStereo
 

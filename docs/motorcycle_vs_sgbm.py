@@ -21,7 +21,7 @@ if __package__ in (None, ""):
 import cv2
 import numpy as np
 
-from ps_jax.cli import load_motorcycle
+from ps_jax.examples import load_motorcycle
 from ps_jax.metrics import image_metrics
 
 

@@ -32,7 +32,7 @@ def main(argv=None):
     ap.add_argument("--iters", type=int, default=8, help="refinement iterations")
     a = ap.parse_args(argv)
     import ps_jax
-    from ps_jax.cli import load_motorcycle
+    from ps_jax.examples import load_motorcycle
     from ps_jax.metrics import image_metrics
     from ps_jax.loss import photometric_loss
     from ps_jax.model import forward

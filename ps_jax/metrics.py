@@ -150,9 +150,12 @@ class MetricAccumulator:
 
     def add(self, name: str, pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> ImageResult:
         """Score one image, remember and return its result."""
-        r = image_metrics(pred, gt, valid, self.threshold, self.max_disp, name=name)
-        self.results.append(r)
-        return r
+        return self.record(image_metrics(pred, gt, valid, self.threshold, self.max_disp, name=name))
+
+    def record(self, result: ImageResult) -> ImageResult:
+        """Remember a result scored elsewhere (``evaluate``) and return it."""
+        self.results.append(result)
+        return result
 
     def rows(self) -> list[dict]:
         """Per-image rows ``{name, epe, bad, valid_pixels, excluded}`` for a CSV."""

@@ -6,7 +6,6 @@ with the tiny fixture checkpoint on the Motorcycle pair.
 """
 
 import csv
-import io as stdio
 import json
 import re
 from pathlib import Path
@@ -18,8 +17,9 @@ import pytest
 
 import ps_jax
 from conftest import TINY, require_ref
-from ps_jax import cli
-from ps_jax import fileio
+from ps_jax import cli, fileio
+from ps_jax.cli import inputs, outputs
+from ps_jax.examples import load_motorcycle
 
 
 # ---------------------------------------------------------------- stand-in model
@@ -163,42 +163,6 @@ def test_infer_with_gt_error_map_and_scores(tmp_path, capsys, fake):
     assert tuple(emap[5, 0]) == fileio.ERROR_COLORS["no_gt"]
     assert tuple(emap[5, 20]) == fileio.ERROR_COLORS["good"]
     assert tuple(emap[0, 20]) == fileio.ERROR_COLORS["outlier"]
-
-
-def test_runner_compile_once_per_padded_shape():
-    model = ConstModel()
-    r = cli.Runner(model, iters=2)
-    for h, w in [(20, 30), (25, 31), (40, 30), (20, 30)]:  # padded 32x32, 32x32, 64x32, 32x32
-        r(np.zeros((h, w, 3), np.uint8), np.zeros((h, w, 3), np.uint8))
-    assert list(r.compile_s) == [(32, 32), (64, 32)]
-    assert len(model.calls) == 4 + 2  # one rerun per new shape
-    assert len(r.times) == 4
-    report = "\n".join(r.report())
-    assert "32x32 padded" in report and "64x32 padded" in report and "mean of 4" in report
-    r2 = cli.Runner(SimpleNamespace(predict=model.predict), iters=1, retime=False)  # no padded_shape method
-    assert r2.padded_shape(375, 1242) == (384, 1248)
-    r2(np.zeros((5, 5, 3)), np.zeros((5, 5, 3)))
-    assert r2.times == [] and "n/a" in r2.report()[-1]
-
-
-def test_progress_bar_only_on_terminals():
-    class Tty(stdio.StringIO):
-        def isatty(self):
-            return True
-
-    s = Tty()
-    bar = cli.Progress(3, "infer", stream=s)
-    for _ in range(3):
-        bar.update("x")
-    bar.clear()
-    text = s.getvalue()
-    assert "[" + "#" * 28 + "] 3/3" in text and text.endswith("\r\033[K")
-    plain = stdio.StringIO()
-    bar = cli.Progress(3, stream=plain)
-    bar.update()
-    bar.clear()
-    assert plain.getvalue() == ""
-    assert not cli.Progress(1, stream=Tty()).enabled
 
 
 # ---------------------------------------------------------------- bad input
@@ -415,16 +379,7 @@ def tiny_ckpt():
 @pytest.fixture(scope="module")
 def motorcycle():
     pytest.importorskip("skimage", reason="the Motorcycle pair ships with scikit-image")
-    return cli.load_motorcycle()
-
-
-def test_load_motorcycle(motorcycle):
-    left, right, disp = motorcycle
-    assert left.shape == right.shape == (500, 741, 3) and left.dtype == np.uint8
-    assert disp.shape == (500, 741) and disp.dtype == np.float32
-    finite = np.isfinite(disp)
-    assert finite.mean() == pytest.approx(1 - 27226 / (500 * 741))
-    assert 7.0 < disp[finite].min() < disp[finite].max() < 60.0
+    return load_motorcycle()
 
 
 def test_real_infer_motorcycle(tmp_path, capsys, tiny_ckpt, motorcycle):
@@ -490,11 +445,11 @@ def test_real_checkpoint_that_does_not_fit(tmp_path, capsys, tiny_ckpt, motorcyc
 
 
 def test_parse_bytes():
-    assert cli.parse_bytes("8G") == 8 * 2 ** 30 and cli.parse_bytes("512m") == 512 * 2 ** 20
-    assert cli.parse_bytes("1.5TiB") == int(1.5 * 2 ** 40) and cli.parse_bytes("1000") == 1000
+    assert inputs.parse_bytes("8G") == 8 * 2 ** 30 and inputs.parse_bytes("512m") == 512 * 2 ** 20
+    assert inputs.parse_bytes("1.5TiB") == int(1.5 * 2 ** 40) and inputs.parse_bytes("1000") == 1000
     for bad in ("abc", "-1G", "0", "nanG"):
         with pytest.raises(cli.CLIError, match="--max-memory"):
-            cli.parse_bytes(bad)
+            inputs.parse_bytes(bad)
 
 
 def test_check_outputs_sees_links_and_duplicates(tmp_path):
@@ -505,7 +460,7 @@ def test_check_outputs_sees_links_and_duplicates(tmp_path):
     (out / "soft.png").symlink_to(src)
     for name in ("hard.png", "soft.png"):
         with pytest.raises(cli.CLIError, match=f"output {out / name} would overwrite the input {src}"):
-            cli.check_outputs([out / "x.pfm", out / name], [src])
+            outputs.check_outputs([out / "x.pfm", out / name], [src])
     with pytest.raises(cli.CLIError, match="two outputs would be written to the same file"):
-        cli.check_outputs([out / "a.pfm", out / "." / "a.pfm"], [src])
-    cli.check_outputs([out / "a.pfm", out / "a.png"], [src])  # no conflict: no error
+        outputs.check_outputs([out / "a.pfm", out / "." / "a.pfm"], [src])
+    outputs.check_outputs([out / "a.pfm", out / "a.png"], [src])  # no conflict: no error

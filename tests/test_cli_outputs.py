@@ -12,6 +12,7 @@ import pytest
 
 import ps_jax
 from ps_jax import cli, colormap, fileio, geometry
+from ps_jax.progress import Progress
 
 MIDDLEBURY_CALIB = """cam0=[4161.221 0 1445.577; 0 4161.221 984.686; 0 0 1]
 cam1=[4161.221 0 1654.636; 0 4161.221 984.686; 0 0 1]
@@ -465,7 +466,7 @@ def test_demo_runs_once_unless_timing_is_asked(tmp_path, capsys, model, monkeypa
     rng = np.random.default_rng(0)
     left = rng.integers(2, 256, (20, 30, 3), dtype=np.uint8)
     gt = np.full((20, 30), 5.0, np.float32)
-    monkeypatch.setattr(cli, "load_motorcycle", lambda: (left, left.copy(), gt))
+    monkeypatch.setattr(cli.demo, "load_motorcycle", lambda: (left, left.copy(), gt))
     rc, stdout, err = _run(capsys, "demo", "--out", tmp_path / "d")
     assert rc == 0, err
     assert len(model.shapes) == 1
@@ -494,7 +495,7 @@ def test_per_pair_lines_in_logs_and_eta_without_compile(tmp_path, capsys, model)
             return True
 
     s = Tty()
-    bar = cli.Progress(3, "x", stream=s, lines=False)
+    bar = Progress(3, "x", stream=s, lines=False)
     bar.start -= 100.0  # 100 s so far, 98 of them compiling: 2 s for one step -> 4 s for the last two
     bar.update("p", exclude_s=98.0)
     eta = float(re.search(r"eta\s+(\d+)s", s.getvalue()).group(1))

@@ -68,7 +68,7 @@ def train_row(row: str, a) -> Path:
 def score_row(row: str, weights: Path, a) -> dict:
     import jax
     import ps_jax
-    from ps_jax.cli import load_motorcycle
+    from ps_jax.examples import load_motorcycle
     from ps_jax.metrics import image_metrics
     from train.data.synthetic import SyntheticStereo
 

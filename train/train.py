@@ -37,6 +37,8 @@ import typing
 import jax
 import numpy as np
 
+from ps_jax.progress import bar_text
+
 __all__ = ["load_config", "known_configs", "parse_args", "config_changes", "run", "main",
            "EX_USAGE", "EX_DIVERGED"]
 
@@ -250,8 +252,8 @@ class Logger:
             for k, v in metrics.items():
                 self.tb.add_scalar(k if "/" in k else f"train/{k}", float(v), step)
         if "loss" in metrics:
-            bar = "#" * int(20 * step / self.total)
-            print(f"step {step}/{self.total} [{bar:<20}] loss {metrics['loss']:.4f} epe {metrics['epe']:.3f} "
+            bar = bar_text(step / self.total, 20, empty=" ")
+            print(f"step {step}/{self.total} {bar} loss {metrics['loss']:.4f} epe {metrics['epe']:.3f} "
                   f"1px {metrics['1px']:.3f} 3px {metrics['3px']:.3f} 5px {metrics['5px']:.3f} "
                   f"lr {metrics['lr']:.2e} | {rate:.2f} step/s ETA {_hms(eta)}", flush=True)
         else:
