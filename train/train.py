@@ -182,19 +182,24 @@ def build_loader(tc, step):
 
 
 def validate(tc, params, mcfg):
-    """EPE / Bad-x on the held-out synthetic pairs and every val set whose root exists.
+    """EPE / Bad-x on the held-out synthetic pairs and every val set whose root exists,
+    scored by ``ps_jax.evaluate`` as ``ps-jax eval`` scores (the protocol's mask limit:
+    192, or the model's range where larger).
     -> dict 'val/<name>/epe', 'val/<name>/bad<thr>', 'val/mean_epe'."""
     from ps_jax import protocol
     from ps_jax.api import Model
-    from ps_jax.metrics import MetricAccumulator
+    from ps_jax.datasets import Sample
+    from ps_jax.evaluation import evaluate
+    from ps_jax.metrics import MetricAccumulator, protocol_max_disp
 
     model = Model(params, mcfg.replace(dtype="float32", remat=False), name="val")
+    max_disp = protocol_max_disp(mcfg.max_disp)
     out, epes = {}, []
 
-    def score(name, samples, thr):
-        acc = MetricAccumulator(thr, mcfg.max_disp)
-        for i, (left, right, disp, valid) in enumerate(samples):
-            acc.add(str(i), model.predict(left, right, tc.val_iters), disp, valid)
+    def score(name, dataset, thr):
+        acc = MetricAccumulator(thr, max_disp)
+        for _ in evaluate(model, dataset, iters=tc.val_iters, threshold=thr, max_disp=max_disp, scores=acc):
+            pass
         s = acc.summary()
         if s.epe is not None:
             out[f"val/{name}/epe"], out[f"val/{name}/bad{thr:g}"] = s.epe, s.bad
@@ -205,13 +210,12 @@ def validate(tc, params, mcfg):
 
         ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
                              photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
-        score("synthetic", ((s["left"], s["right"], s["disp"], s["valid"]) for s in map(ds.__getitem__, range(len(ds)))), 2.0)
+        pairs = [ds[i] for i in range(len(ds))]
+        score("synthetic", [Sample(str(i), p["left"], p["right"], p["disp"], p["valid"]) for i, p in enumerate(pairs)],
+              2.0)
     for name, root in tc.val_sets:
-        if not Path(root).is_dir():
-            continue
-        ds = protocol.build(name, root)
-        score(name, ((s.left, s.right, s.disp, s.valid) for s in ds if s.disp is not None),
-              protocol.eval_config(name).threshold)
+        if Path(root).is_dir():
+            score(name, protocol.build(name, root), protocol.eval_config(name).threshold)
     if epes:
         out["val/mean_epe"] = float(np.mean(epes))
     return out
