@@ -1,10 +1,15 @@
-"""Evaluation datasets: KITTI, Middlebury, ETH3D, DrivingStereo, Booster.
+"""The dataset layer: file records, decoded samples and one error class, shared by
+evaluation and training; the evaluation loaders (KITTI, Middlebury, ETH3D,
+DrivingStereo, Booster).
 
-Each loader only reads files (no resizing); reduced resolutions come from
-files that already exist at that size. A sample is
-``Sample(name, left, right, disp, valid)`` with ``left``/``right``
-``uint8 [H, W, 3]`` RGB and ``disp``/``valid`` ``float32 [H, W]`` (``valid``
-is 0/1). Splits without ground truth give ``disp = valid = None``.
+An :class:`Entry` names one pair's files and how to decode its ground truth;
+:func:`read_sample` reads it into a ``Sample(name, left, right, disp, valid)``
+with ``left``/``right`` ``uint8 [H, W, 3]`` RGB and ``disp``/``valid``
+``float32 [H, W]`` (``valid`` is 0/1); entries without ground truth give
+``disp = valid = None``. Layouts that do not match and files that do not decode
+raise :class:`DatasetError`. Each loader only reads files (no resizing);
+reduced resolutions come from files that already exist at that size. The
+training readers (``train/data/readers.py``) build on the same pieces.
 
 The evaluation settings of each benchmark (mask, Bad threshold) are in
 ``protocol.py``.
@@ -12,6 +17,7 @@ The evaluation settings of each benchmark (mask, Bad threshold) are in
 
 from __future__ import annotations
 
+import functools
 import glob
 import os
 from dataclasses import dataclass, field
@@ -27,6 +33,8 @@ __all__ = [
     "Entry",
     "StereoDataset",
     "DatasetError",
+    "read_sample",
+    "glob_sorted",
     "kitti",
     "middlebury",
     "eth3d",
@@ -66,55 +74,64 @@ class Sample(NamedTuple):
 
 @dataclass(frozen=True)
 class Entry:
-    """Files of one sample; ``gt``/``mask`` None where the split has no GT."""
+    """Files of one sample; ``gt``/``mask`` None where the split has no GT.
+
+    ``read_gt(entry) -> (disp, valid)`` (``[H, W]`` each) decodes the ground truth;
+    ``sparse`` (KITTI) and ``dilate`` (Scene Flow Driving) tell the training
+    augmentation how to treat it.
+    """
 
     name: str
     left: Path
     right: Path
     gt: Path | None = None
     mask: Path | None = None
+    read_gt: "GTReader | None" = field(default=None, repr=False)
+    sparse: bool = False
+    dilate: bool = False
 
 
 # A GT reader: entry -> (disp [H,W], valid [H,W]).
 GTReader = Callable[[Entry], "tuple[np.ndarray, np.ndarray]"]
 
 
+def read_sample(e: Entry, max_pixels: int | None = fileio.MAX_PIXELS) -> Sample:
+    """Read the images and ground truth of ``e`` (sizes checked against each other)."""
+    left = fileio.read_image(e.left, max_pixels=max_pixels)
+    right = fileio.read_image(e.right, max_pixels=max_pixels)
+    if left.shape != right.shape:
+        raise DatasetError(
+            f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} "
+            "images differ in size",
+            e.right,
+        )
+    if e.gt is None or e.read_gt is None:
+        return Sample(e.name, left, right, None, None)
+    disp, valid = e.read_gt(e)
+    if disp.shape != left.shape[:2]:
+        raise DatasetError(
+            f"ground truth is {disp.shape[1]}x{disp.shape[0]} but the image is "
+            f"{left.shape[1]}x{left.shape[0]}",
+            e.gt,
+        )
+    return Sample(e.name, left, right, np.asarray(disp, np.float32), np.asarray(valid, np.float32))
+
+
 @dataclass
 class StereoDataset:
-    """A list of entries plus the ground-truth decoder of its benchmark.
-
-    Indexing reads files; iteration yields :class:`Sample` in entry order.
-    """
+    """A benchmark's list of entries; indexing reads files (:func:`read_sample`),
+    iteration yields :class:`Sample` in entry order."""
 
     name: str
     root: Path
     entries: list[Entry]
-    read_gt: GTReader | None = field(default=None, repr=False)
     max_pixels: int | None = fileio.MAX_PIXELS  # images declaring more pixels are refused before decoding
 
     def __len__(self) -> int:
         return len(self.entries)
 
     def __getitem__(self, i: int) -> Sample:
-        e = self.entries[i]
-        left = fileio.read_image(e.left, max_pixels=self.max_pixels)
-        right = fileio.read_image(e.right, max_pixels=self.max_pixels)
-        if left.shape != right.shape:
-            raise DatasetError(
-                f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} "
-                "images differ in size",
-                e.right,
-            )
-        if e.gt is None or self.read_gt is None:
-            return Sample(e.name, left, right, None, None)
-        disp, valid = self.read_gt(e)
-        if disp.shape != left.shape[:2]:
-            raise DatasetError(
-                f"ground truth is {disp.shape[1]}x{disp.shape[0]} but the image is "
-                f"{left.shape[1]}x{left.shape[0]}",
-                e.gt,
-            )
-        return Sample(e.name, left, right, disp.astype(np.float32), valid.astype(np.float32))
+        return read_sample(self.entries[i], self.max_pixels)
 
     def __iter__(self) -> Iterator[Sample]:
         for i in range(len(self)):
@@ -125,9 +142,10 @@ class StereoDataset:
 # helpers
 
 
-def _glob(root: Path, pattern: str) -> list[Path]:
+def glob_sorted(root: str | os.PathLike, pattern: str, recursive: bool = False) -> list[Path]:
+    """The files matching ``pattern`` below ``root``, sorted (the root taken literally)."""
     # glob.escape keeps a root with [ ] * ? in its name literal
-    return sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(root)), pattern)))
+    return sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(root)), pattern), recursive=recursive))
 
 
 def _require(root: Path, pattern: str, files: list[Path]) -> list[Path]:
@@ -173,23 +191,26 @@ def _middlebury_valid(mask_path: Path, disp: np.ndarray, mask: str) -> np.ndarra
     return (keep & np.isfinite(disp)).astype(np.float32)
 
 
-def _pfm_with_mask(mask: str) -> GTReader:
-    def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
-        disp = fileio.read_pfm(e.gt)
-        if disp.ndim != 2:
-            raise DatasetError("expected a single-channel PFM disparity", e.gt)
-        if e.mask is None or not e.mask.is_file():
-            raise DatasetError("mask0nocc.png is missing next to the disparity", e.mask or e.gt)
-        return disp, _middlebury_valid(e.mask, disp, mask)
+def _read_pfm_masked(mask: str, e: Entry) -> tuple[np.ndarray, np.ndarray]:
+    disp = fileio.read_pfm(e.gt)
+    if disp.ndim != 2:
+        raise DatasetError("expected a single-channel PFM disparity", e.gt)
+    if e.mask is None or not e.mask.is_file():
+        raise DatasetError("mask0nocc.png is missing next to the disparity", e.mask or e.gt)
+    return disp, _middlebury_valid(e.mask, disp, mask)
 
-    return read
+
+def _pfm_with_mask(mask: str) -> GTReader:
+    # partials of module-level functions: entries pickle into loader worker processes
+    return functools.partial(_read_pfm_masked, mask)
+
+
+def _read_png16(scale: float, e: Entry) -> tuple[np.ndarray, np.ndarray]:
+    return fileio.read_kitti_png(e.gt, scale=scale)
 
 
 def _png16(scale: float) -> GTReader:
-    def read(e: Entry) -> tuple[np.ndarray, np.ndarray]:
-        return fileio.read_kitti_png(e.gt, scale=scale)
-
-    return read
+    return functools.partial(_read_png16, scale)
 
 
 # ---------------------------------------------------------------------------
@@ -214,21 +235,22 @@ def kitti(root: str | os.PathLike, year: str = "2015", split: str = "training", 
         raise ValueError(f"KITTI year must be '2012' or '2015', got {year!r}")
     lp = f"{year}/{split}/{cams[0]}/*_10.png"
     rp = f"{year}/{split}/{cams[1]}/*_10.png"
-    left = _require(root, lp, _glob(root, lp))
-    right = _glob(root, rp)
+    left = _require(root, lp, glob_sorted(root, lp))
+    right = glob_sorted(root, rp)
     names = [p.name[: -len("_10.png")] for p in left]
     has_gt = split == "training"
     if has_gt:
         gp = f"{year}/{split}/{gt_dir}/*_10.png"
-        gts = _require(root, gp, _glob(root, gp))
+        gts = _require(root, gp, glob_sorted(root, gp))
         _check_counts(root, left=left, right=right, disparity=gts)
         _check_keys(root, "left/disparity", [p.name for p in left], [p.name for p in gts])
     else:
         _check_counts(root, left=left, right=right)
         gts = [None] * len(left)
     _check_keys(root, "left/right", [p.name for p in left], [p.name for p in right])
-    entries = [Entry(n, l, r, g) for n, l, r, g in zip(names, left, right, gts)]
-    return StereoDataset(f"KITTI{year}", root, entries, _png16(256.0) if has_gt else None)
+    reader = _png16(256.0) if has_gt else None
+    entries = [Entry(n, l, r, g, read_gt=reader) for n, l, r, g in zip(names, left, right, gts)]
+    return StereoDataset(f"KITTI{year}", root, entries)
 
 
 def middlebury(
@@ -258,20 +280,21 @@ def middlebury(
     else:
         raise ValueError(f"Middlebury year must be 'MiddEval3' or '2021', got {year!r}")
     lp, rp, gp = f"{base}/*/im0.png", f"{base}/*/im1.png", f"{base}/*/{gt_name}"
-    left = _require(root, lp, _glob(root, lp))
-    right = _glob(root, rp)
+    left = _require(root, lp, glob_sorted(root, lp))
+    right = glob_sorted(root, rp)
     names = [p.parent.name for p in left]
     _check_keys(root, "left/right", names, [p.parent.name for p in right])
     if has_gt:
-        gts = _glob(root, gp)
+        gts = glob_sorted(root, gp)
         _check_counts(root, left=left, right=right, disparity=gts)
         _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
-        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png") for n, l, r, g in zip(names, left, right, gts)]
+        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png", _pfm_with_mask(mask))
+                   for n, l, r, g in zip(names, left, right, gts)]
     else:
         _check_counts(root, left=left, right=right)
         entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
     label = f"Middlebury{year}{resolution if year == 'MiddEval3' else ''}"
-    return StereoDataset(label, root, entries, _pfm_with_mask(mask) if has_gt else None)
+    return StereoDataset(label, root, entries)
 
 
 def eth3d(root: str | os.PathLike, split: str = "training", mask: str = "noc") -> StereoDataset:
@@ -285,22 +308,21 @@ def eth3d(root: str | os.PathLike, split: str = "training", mask: str = "noc") -
     root = Path(root)
     _check_mask_choice(mask)
     lp, rp = f"two_view_{split}/*/im0.png", f"two_view_{split}/*/im1.png"
-    left = _require(root, lp, _glob(root, lp))
-    right = _glob(root, rp)
+    left = _require(root, lp, glob_sorted(root, lp))
+    right = glob_sorted(root, rp)
     names = [p.parent.name for p in left]
     _check_keys(root, "left/right", names, [p.parent.name for p in right])
     if split == "training":
         gp = "two_view_training_gt/*/disp0GT.pfm"
-        gts = _glob(root, gp)
+        gts = glob_sorted(root, gp)
         _check_counts(root, left=left, right=right, disparity=gts)
         _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
-        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png") for n, l, r, g in zip(names, left, right, gts)]
-        reader = _pfm_with_mask(mask)
+        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png", _pfm_with_mask(mask))
+                   for n, l, r, g in zip(names, left, right, gts)]
     else:
         _check_counts(root, left=left, right=right)
         entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
-        reader = None
-    return StereoDataset("ETH3D", root, entries, reader)
+    return StereoDataset("ETH3D", root, entries)
 
 
 MIDDEVAL3_RESOLUTIONS = ("F", "H", "Q")  # full, half, quarter
@@ -325,14 +347,14 @@ def driving_stereo(root: str | os.PathLike, weather: str = "cloudy", resolution:
     lp = f"{weather}/left-image-{size}-size/*.jpg"
     rp = f"{weather}/right-image-{size}-size/*.jpg"
     gp = f"{weather}/disparity-map-{size}-size/*.png"
-    left = _require(root, lp, _glob(root, lp))
-    right, gts = _glob(root, rp), _glob(root, gp)
+    left = _require(root, lp, glob_sorted(root, lp))
+    right, gts = glob_sorted(root, rp), glob_sorted(root, gp)
     _check_counts(root, left=left, right=right, disparity=gts)
     names = [p.stem for p in left]
     _check_keys(root, "left/right", names, [p.stem for p in right])
     _check_keys(root, "left/disparity", names, [p.stem for p in gts])
-    entries = [Entry(n, l, r, g) for n, l, r, g in zip(names, left, right, gts)]
-    return StereoDataset(f"DrivingStereo{weather.capitalize()}", root, entries, _png16(scale))
+    entries = [Entry(n, l, r, g, read_gt=_png16(scale)) for n, l, r, g in zip(names, left, right, gts)]
+    return StereoDataset(f"DrivingStereo{weather.capitalize()}", root, entries)
 
 
 def _booster_gt(e: Entry) -> tuple[np.ndarray, np.ndarray]:
@@ -359,8 +381,8 @@ def booster(root: str | os.PathLike, split: str = "train", light: str = "balance
     root = Path(root)
     lp = f"{split}/{light}/*/camera_00/*.png"
     rp = f"{split}/{light}/*/camera_02/*.png"
-    left = _require(root, lp, _glob(root, lp))
-    right = _glob(root, rp)
+    left = _require(root, lp, glob_sorted(root, lp))
+    right = glob_sorted(root, rp)
     _check_counts(root, left=left, right=right)
     names = [f"{p.parent.parent.name}/{p.stem}" for p in left]
     _check_keys(root, "left/right", names, [f"{p.parent.parent.name}/{p.stem}" for p in right])
@@ -370,5 +392,5 @@ def booster(root: str | os.PathLike, split: str = "train", light: str = "balance
         gt = scene / "disp_00.npy"
         if not gt.is_file():
             raise DatasetError("scene has no disp_00.npy", gt)
-        entries.append(Entry(n, l, r, gt, scene / "mask_00.png"))
-    return StereoDataset("Booster", root, entries, _booster_gt)
+        entries.append(Entry(n, l, r, gt, scene / "mask_00.png", _booster_gt))
+    return StereoDataset("Booster", root, entries)

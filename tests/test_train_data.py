@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ps_jax import fileio
+from ps_jax.datasets import DatasetError
 from train.data import readers
 from train.data.readers import FileDataset, build_mix
 
@@ -50,7 +51,7 @@ def test_sceneflow(tmp_path):
     by_name = {os.path.relpath(s.left, root): s for s in samples}
     for k, rel in enumerate(lefts):
         s = by_name[rel]
-        assert s.right.endswith(rel.replace("left", "right")) and not s.sparse
+        assert str(s.right).endswith(rel.replace("left", "right")) and not s.sparse
         assert s.dilate == ("mm_focallength" in rel)
         out = readers.load(s)
         np.testing.assert_array_equal(out["left"], gts[k][0])  # PNG is lossless: exact RGB
@@ -130,7 +131,7 @@ def test_vkitti2(tmp_path):
         _img(str(frames / f"rgb/Camera_{cam}/rgb_00000.jpg"), cam)
     _u16(str(frames / "depth/Camera_0/depth_00000.png"), depth)
     (s,) = readers.vkitti2(str(tmp_path))
-    assert "Camera_1" in s.right
+    assert "Camera_1" in str(s.right)
     out = readers.load(s)
     want = np.float32(725.0087 * 0.532725 * 100) / depth.astype(np.float32)
     want[2, 3] = 0
@@ -170,9 +171,9 @@ def test_mix_weights_and_errors(tmp_path):
     mix = build_mix([("crestereo", 2)], roots)
     assert len(mix) == 2 and mix[0] == mix[1]
     assert len(FileDataset(mix)) == 2 and FileDataset(mix)[1]["disp"].shape == (H, W)
-    with pytest.raises(FileNotFoundError, match="tartanair.*tartanair"):
+    with pytest.raises(DatasetError, match="tartanair.*tartanair"):
         build_mix([("tartanair", 1)], roots)  # root folder does not exist
-    with pytest.raises(FileNotFoundError, match="foundation_stereo"):
+    with pytest.raises(DatasetError, match="foundation_stereo"):
         build_mix("unlimited", roots)  # first dataset of the mix has no root
     with pytest.raises(KeyError):
         build_mix([("nope", 1)], roots)

@@ -20,7 +20,8 @@ import pytest
 
 from ps_jax import fileio
 from train.data import readers
-from train.data.loader import BadSample, Loader
+from ps_jax.datasets import DatasetError
+from train.data.loader import Loader
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = [sys.executable, str(ROOT / "train" / "train.py")]
@@ -46,14 +47,14 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
     broken = samples[3]
     Path(broken.left).write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 20)  # a truncated PNG
     ds = readers.FileDataset(samples)
-    with pytest.raises(BadSample, match=f"left {broken.left}"):
+    with pytest.raises(DatasetError, match=f"left {broken.left}"):
         ds[3]
     make = lambda **kw: Loader(ds, None, 2, seed=4, workers=0, process_index=0, process_count=1, **kw)
     loader = make()
     batches = [next(loader) for _ in range(6)]  # 2 epochs of 3 steps: sample 3 comes up twice
     err = capfd.readouterr().err
     hits = [l for l in err.splitlines() if "skipped sample 3" in l]
-    assert len(hits) == 2 and all(broken.left in l for l in hits), err
+    assert len(hits) == 2 and all(str(broken.left) in l for l in hits), err
     used = np.concatenate([b["index"] for b in batches])
     assert 3 not in used and 4 in used  # replaced by the next index, which decodes
     # a resume at each step gives the same batches: the bad sample does not stop it

@@ -9,7 +9,7 @@ dropped. The sample in slot ``j`` of step ``t`` is augmented with
 so the loader state is just the next step number, and resuming from it
 reproduces the same batches whatever the worker count.
 
-A sample that fails to decode (the source raises :class:`BadSample`) is reported
+A sample that fails to decode (the source raises :class:`ps_jax.datasets.DatasetError`) is reported
 on stderr with its step, slot and file, and replaced by the next index that
 decodes (at most ``MAX_BAD`` tries): a pure function of the index too, so every
 resume skips it the same way instead of stopping at the same step.
@@ -24,14 +24,12 @@ import sys
 
 import numpy as np
 
-__all__ = ["BatchBuilder", "Loader", "BadSample", "MAX_BAD"]
+from ps_jax.datasets import DatasetError
+
+__all__ = ["BatchBuilder", "Loader", "MAX_BAD"]
 
 _KEYS = ("left", "right", "disp", "valid")
 MAX_BAD = 16  # this many undecodable samples in a row: the dataset itself is broken
-
-
-class BadSample(Exception):
-    """A dataset sample that cannot be decoded; the message names its files."""
 
 
 def _worker_init(worker_index, worker_count):
@@ -80,7 +78,7 @@ class BatchBuilder:
             i = (int(index) + k) % n
             try:
                 return self.source[i], i
-            except BadSample as e:
+            except DatasetError as e:
                 print(f"step {step} slot {slot}: skipped sample {i}: {e}", file=sys.stderr, flush=True)
         raise RuntimeError(f"step {step}: {min(MAX_BAD, n)} samples in a row from index {int(index)} "
                            "fail to decode (see the lines above)")

@@ -1,28 +1,30 @@
 """Training dataset readers and the mixes of the original recipe.
 
 Each reader globs one dataset's native layout under its root and returns a
-list of :class:`Sample` (file paths plus how to decode the ground truth).
-:class:`FileDataset` turns such a list into a random-access dataset of
-decoded arrays. Left/right/GT lists come from independently sorted globs and
-are paired by position, as in the original code.
+list of :class:`ps_jax.datasets.Entry` (file paths plus how to decode the
+ground truth; the evaluation loaders' record). :class:`FileDataset` turns such
+a list into a random-access dataset of decoded arrays. Left/right/GT lists come
+from independently sorted globs and are paired by position, as in the original
+code. A missing root, a layout that does not pair up and a file that does not
+decode raise :class:`ps_jax.datasets.DatasetError`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-import glob
 import json
 import os
-from dataclasses import dataclass
-from typing import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ps_jax import fileio
+from ps_jax import datasets, fileio
+from ps_jax.datasets import DatasetError, Entry, glob_sorted, read_sample
 
 __all__ = [
-    "Sample", "FileDataset", "READERS", "MIXES", "build_mix",
+    "load", "FileDataset", "READERS", "MIXES", "build_mix",
     "sceneflow", "foundation_stereo", "tartanair", "crestereo", "falling_things",
     "vkitti2", "kitti",
 ]
@@ -31,52 +33,43 @@ VKITTI2_FX = 725.0087
 VKITTI2_BASELINE = 0.532725  # metres
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One training pair. ``decode(disp_path) -> (disp, valid)``, float32 [H, W] each."""
-
-    left: str
-    right: str
-    disp: str
-    decode: Callable
-    sparse: bool = False
-    dilate: bool = False  # Scene Flow Driving: dilate the disparity before augmenting
-
-
-def load(sample: Sample) -> dict:
-    """Read a sample: left/right uint8 [H, W, 3] RGB, disp/valid float32 [H, W], flags."""
-    disp, valid = sample.decode(sample.disp)
-    return {
-        "left": fileio.read_image(sample.left),
-        "right": fileio.read_image(sample.right),
-        "disp": np.asarray(disp, np.float32),
-        "valid": np.asarray(valid, np.float32),
-        "sparse": sample.sparse,
-        "dilate": sample.dilate,
-    }
+def load(entry: Entry) -> dict:
+    """Read an entry: left/right uint8 [H, W, 3] RGB, disp/valid float32 [H, W], flags."""
+    s = read_sample(entry)
+    return {"left": s.left, "right": s.right, "disp": s.disp, "valid": s.valid,
+            "sparse": entry.sparse, "dilate": entry.dilate}
 
 
 class FileDataset:
-    """Random-access view of a sample list; ``ds[i]`` is ``load(samples[i])``.
+    """Random-access view of an entry list; ``ds[i]`` is ``load(entries[i])``.
 
-    A file that is missing or does not decode raises
-    :class:`train.data.loader.BadSample` naming the sample's files.
+    A file that is missing or does not decode raises :class:`DatasetError`
+    naming the entry's files.
     """
 
-    def __init__(self, samples):
-        self.samples = list(samples)
+    def __init__(self, entries):
+        self.samples = list(entries)
 
     def __len__(self):
         return len(self.samples)
 
     def __getitem__(self, index):
-        from train.data.loader import BadSample
-
         s = self.samples[index]
         try:
             return load(s)
-        except (OSError, ValueError, cv2.error) as e:  # ImageReadError is a ValueError/OSError
-            raise BadSample(f"{e} (left {s.left}, right {s.right}, disparity {s.disp})") from e
+        except (OSError, ValueError, cv2.error) as e:  # DatasetError and ImageReadError are ValueErrors
+            raise DatasetError(str(e), f"left {s.left}, right {s.right}, disparity {s.gt}") from e
+
+
+def _decode_path(decode, entry: Entry):
+    """An entry's ground truth through a path decoder ``decode(path) -> (disp, valid)``."""
+    return decode(entry.gt)
+
+
+def _entry(left, right, disp, decode, sparse=False, dilate=False) -> Entry:
+    left = Path(left)
+    return Entry(left.stem, left, Path(right), Path(disp), read_gt=functools.partial(_decode_path, decode),
+                 sparse=sparse, dilate=dilate)
 
 
 # ---------------------------------------------------------------------------
@@ -134,32 +127,21 @@ def decode_vkitti2(path):
     return _positive(disp)
 
 
-def decode_kitti(path):
-    """KITTI uint16 PNG / 256, 0 = no ground truth."""
-    return fileio.read_kitti_png(path)
-
-
 # ---------------------------------------------------------------------------
 # readers
 
 
 def _check_root(name, root):
     if root is None or not os.path.isdir(root):
-        raise FileNotFoundError(f"{name}: dataset root {root!r} is not a folder")
-
-
-def _glob(root, pattern, recursive=False):
-    return sorted(glob.glob(os.path.join(root, pattern), recursive=recursive))
+        raise DatasetError(f"{name}: dataset root is not a folder", root)
 
 
 def _pair(name, root, lefts, rights, disps, decode, sparse=False):
     if not lefts:
-        raise FileNotFoundError(f"{name}: no images found under {root!r}")
+        raise DatasetError(f"{name}: no images found", root)
     if not len(lefts) == len(rights) == len(disps):
-        raise ValueError(
-            f"{name}: {len(lefts)} left, {len(rights)} right and {len(disps)} disparity files under {root!r}"
-        )
-    return [Sample(l, r, d, decode, sparse) for l, r, d in zip(lefts, rights, disps)]
+        raise DatasetError(f"{name}: {len(lefts)} left, {len(rights)} right and {len(disps)} disparity files", root)
+    return [_entry(l, r, d, decode, sparse) for l, r, d in zip(lefts, rights, disps)]
 
 
 def sceneflow(root):
@@ -173,14 +155,14 @@ def sceneflow(root):
                 "frames_finalpass/TRAIN/*/*/*/left/*.png"]
     out = []
     for pattern in patterns:
-        for left in _glob(root, pattern):
+        for left in glob_sorted(root, pattern):
             # rewrite below the root only, so a root whose name holds "left" stays intact
             rel = os.path.relpath(left, root)
             right = os.path.join(root, rel.replace("left", "right"))
             disp = os.path.join(root, rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm"))
-            out.append(Sample(left, right, disp, decode_pfm, False, "mm_focallength" in rel))
+            out.append(_entry(left, right, disp, decode_pfm, False, "mm_focallength" in rel))
     if not out:
-        raise FileNotFoundError(f"sceneflow: no frames_finalpass/TRAIN images found under {root!r}")
+        raise DatasetError("sceneflow: no frames_finalpass/TRAIN images found", root)
     return out
 
 
@@ -188,8 +170,8 @@ def foundation_stereo(root):
     """FoundationStereo: ``*/dataset/data/{left,right}/rgb/*.jpg``, ``left/disparity/*.png``."""
     _check_root("foundation_stereo", root)
     base = "*/dataset/data"
-    return _pair("foundation_stereo", root, _glob(root, f"{base}/left/rgb/*.jpg"),
-                 _glob(root, f"{base}/right/rgb/*.jpg"), _glob(root, f"{base}/left/disparity/*.png"),
+    return _pair("foundation_stereo", root, glob_sorted(root, f"{base}/left/rgb/*.jpg"),
+                 glob_sorted(root, f"{base}/right/rgb/*.jpg"), glob_sorted(root, f"{base}/left/disparity/*.png"),
                  decode_rgb_disparity)
 
 
@@ -197,16 +179,16 @@ def tartanair(root):
     """TartanAir: ``*/*/*/*/image_left/*.png``, ``image_right``, ``depth_left/*.npy``."""
     _check_root("tartanair", root)
     base = "*/*/*/*"
-    return _pair("tartanair", root, _glob(root, f"{base}/image_left/*.png"),
-                 _glob(root, f"{base}/image_right/*.png"), _glob(root, f"{base}/depth_left/*.npy"),
+    return _pair("tartanair", root, glob_sorted(root, f"{base}/image_left/*.png"),
+                 glob_sorted(root, f"{base}/image_right/*.png"), glob_sorted(root, f"{base}/depth_left/*.npy"),
                  decode_tartanair)
 
 
 def crestereo(root):
     """CREStereo: ``*/*_left.jpg``, ``*/*_right.jpg``, ``*/*_left.disp.png``."""
     _check_root("crestereo", root)
-    return _pair("crestereo", root, _glob(root, "*/*_left.jpg"), _glob(root, "*/*_right.jpg"),
-                 _glob(root, "*/*_left.disp.png"), decode_crestereo)
+    return _pair("crestereo", root, glob_sorted(root, "*/*_left.jpg"), glob_sorted(root, "*/*_right.jpg"),
+                 glob_sorted(root, "*/*_left.disp.png"), decode_crestereo)
 
 
 @functools.lru_cache(maxsize=None)
@@ -219,11 +201,10 @@ def falling_things(root):
     """Falling Things: recursive ``*.left.jpg``, ``*.right.jpg``, ``*.left.depth.png``;
     fx from ``_camera_settings.json`` in each image's folder."""
     _check_root("falling_things", root)
-    lefts = _glob(root, "**/*.left.jpg", True)
-    samples = _pair("falling_things", root, lefts, _glob(root, "**/*.right.jpg", True),
-                    _glob(root, "**/*.left.depth.png", True), None)
-    return [Sample(s.left, s.right, s.disp,
-                   functools.partial(decode_falling_things, fx=_camera_fx(os.path.dirname(s.disp))))
+    lefts = glob_sorted(root, "**/*.left.jpg", True)
+    samples = _pair("falling_things", root, lefts, glob_sorted(root, "**/*.right.jpg", True),
+                    glob_sorted(root, "**/*.left.depth.png", True), None)
+    return [_entry(s.left, s.right, s.gt, functools.partial(decode_falling_things, fx=_camera_fx(str(s.gt.parent))))
             for s in samples]
 
 
@@ -232,23 +213,20 @@ def vkitti2(root):
     ``frames/depth/Camera_0/depth_*.png`` (rgb and depth archives unpacked into one root)."""
     _check_root("vkitti2", root)
     base = "Scene*/*/frames"
-    return _pair("vkitti2", root, _glob(root, f"{base}/rgb/Camera_0/rgb_*.jpg"),
-                 _glob(root, f"{base}/rgb/Camera_1/rgb_*.jpg"),
-                 _glob(root, f"{base}/depth/Camera_0/depth_*.png"), decode_vkitti2)
+    return _pair("vkitti2", root, glob_sorted(root, f"{base}/rgb/Camera_0/rgb_*.jpg"),
+                 glob_sorted(root, f"{base}/rgb/Camera_1/rgb_*.jpg"),
+                 glob_sorted(root, f"{base}/depth/Camera_0/depth_*.png"), decode_vkitti2)
 
 
 def kitti(root, year="2015"):
-    """KITTI training pairs with ``disp_occ`` GT (sparse); year '2012', '2015' or 'all'."""
+    """KITTI training pairs with ``disp_occ`` GT (sparse); year '2012', '2015' or 'all'.
+    The evaluation loader's entries (``ps_jax.datasets.kitti``), marked sparse."""
     _check_root("kitti", root)
-    layouts = {"2012": ("colored_0", "colored_1", "disp_occ"), "2015": ("image_2", "image_3", "disp_occ_0")}
     if year not in ("2012", "2015", "all"):
         raise ValueError(f"kitti: year must be '2012', '2015' or 'all', got {year!r}")
     out = []
     for y in (["2012", "2015"] if year == "all" else [year]):
-        l, r, d = layouts[y]
-        base = os.path.join(y, "training")
-        out += _pair(f"kitti {y}", root, _glob(root, f"{base}/{l}/*_10.png"), _glob(root, f"{base}/{r}/*_10.png"),
-                     _glob(root, f"{base}/{d}/*_10.png"), decode_kitti, sparse=True)
+        out += [dataclasses.replace(e, sparse=True) for e in datasets.kitti(root, year=y, mask="all").entries]
     return out
 
 
@@ -274,7 +252,7 @@ def build_mix(config_name, roots):
     """Concatenate the datasets of a mix, each list replicated by its weight.
 
     config_name: a key of :data:`MIXES` or a list of (dataset, weight).
-    roots: dict dataset name -> root folder. Returns a list of :class:`Sample`.
+    roots: dict dataset name -> root folder. Returns a list of :class:`Entry`.
     """
     mix = MIXES[config_name] if isinstance(config_name, str) else list(config_name)
     out = []
@@ -282,6 +260,6 @@ def build_mix(config_name, roots):
         if name not in READERS:
             raise KeyError(f"unknown dataset {name!r} (known: {', '.join(READERS)})")
         if roots.get(name) is None:
-            raise FileNotFoundError(f"{name}: no root given for this dataset (roots[{name!r}])")
+            raise DatasetError(f"{name}: no root given for this dataset", f"roots[{name!r}]")
         out += READERS[name](roots[name]) * int(weight)
     return out
