@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from . import fileio
+from .metrics import eval_mask
 
 __all__ = ["color_range", "with_colorbar", "KITTI_LOG_COLORS", "kitti_error_map", "side_by_side",
            "scaled_shape", "resize_image", "upsample_disparity"]
@@ -43,7 +44,7 @@ def color_range(disp: np.ndarray, vmin: float | None = None, vmax: float | None 
         return float(vmin), float(vmax)
     if gt is not None:
         g = np.asarray(gt[0], dtype=np.float64)
-        vals = g[(np.asarray(gt[1]) >= 0.5) & np.isfinite(g)]
+        vals = g[eval_mask(g, np.asarray(gt[1]))]
         lo_hi = (vals.min(), vals.max()) if vals.size else None
     else:
         d = np.asarray(disp, dtype=np.float64)
@@ -77,7 +78,7 @@ def kitti_error_map(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray, abs_px:
     counts as the largest error."""
     p = np.asarray(pred, dtype=np.float64)
     g = np.asarray(gt, dtype=np.float64)
-    v = (np.asarray(valid) >= 0.5) & np.isfinite(g)
+    v = eval_mask(g, np.asarray(valid))
     if not (p.shape == g.shape == v.shape) or p.ndim != 2:
         raise ValueError(f"kitti_error_map needs equal [H,W] shapes, got {p.shape}, {g.shape}, {v.shape}")
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -19,6 +19,8 @@ from typing import IO, Iterator
 import cv2
 import numpy as np
 
+from .metrics import eval_mask
+
 __all__ = [
     "ImageReadError",
     "MAX_PIXELS",
@@ -639,8 +641,8 @@ def error_map(
 ) -> np.ndarray:
     """Bad-pixel picture.
 
-    The mask is ``(valid >= 0.5) & (gt < max_disp)`` (``max_disp`` None: no
-    upper bound, but non-finite GT is always outside). Inside the mask a pixel
+    The mask is the evaluation's (``metrics.eval_mask``): ``valid >= 0.5``, finite
+    ``gt`` and ``gt < max_disp`` (``max_disp`` None: no upper bound). Inside the mask a pixel
     is an outlier when ``|pred - gt| > threshold`` or the prediction is not
     finite. Colours are in :data:`ERROR_COLORS`: white outlier, black good,
     navy no ground truth.
@@ -660,9 +662,7 @@ def error_map(
     v = np.asarray(valid)
     if not (p.shape == g.shape == v.shape) or p.ndim != 2:
         raise ValueError(f"error_map needs equal [H,W] shapes, got {p.shape}, {g.shape}, {v.shape}")
-    mask = (v >= 0.5) & np.isfinite(g)
-    if max_disp is not None:
-        mask &= g < max_disp
+    mask = eval_mask(g, v, max_disp)
     with np.errstate(invalid="ignore"):
         out = ~(np.abs(p - g) <= threshold)  # NaN/inf predictions count as outliers
     img = np.empty(p.shape + (3,), np.uint8)

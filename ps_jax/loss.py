@@ -5,14 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import ops
-
-
-def loss_mask(gt, valid, max_disp):
-    """(valid >= 0.5) & (gt < max_disp) as float32 `[B,H,W]` (max_disp None: valid only)."""
-    m = (valid >= 0.5) & jnp.isfinite(gt)
-    if max_disp is not None:
-        m = m & (gt < max_disp)
-    return m.astype(jnp.float32)
+from .metrics import eval_mask
 
 
 def _masked_mean(x, m):
@@ -33,7 +26,7 @@ def sequence_loss(init_disp_up, preds, gt, valid, max_disp=192):
     metrics on the last prediction: EPE and the fraction of pixels under 1/3/5 px.
     """
     n = preds.shape[0]
-    m = loss_mask(gt, valid, max_disp)
+    m = eval_mask(gt, valid, max_disp).astype(jnp.float32)  # the evaluation's mask, as float32 [B,H,W]
     gamma = 0.9 ** (15 / (n - 1)) if n > 1 else 1.0
     terms = [_masked_mean(smooth_l1(init_disp_up - gt), m)]
     for i in range(n):

@@ -1,6 +1,6 @@
 """Evaluation metrics of the original protocol.
 
-Per image: mask ``(valid >= 0.5) & (gt < max_disp)``, ``epe = |pred - gt|``,
+Per image: mask ``(valid >= 0.5) & isfinite(gt) & (gt < max_disp)`` (:func:`eval_mask`), ``epe = |pred - gt|``,
 ``bad = epe > threshold`` (strict); ``EPE_img = mean(epe[mask])`` and
 ``Bad_img = 100 * mean(bad[mask])``. Across images: the plain mean of the
 per-image values (not pooled over pixels). An image with no valid pixel is
@@ -70,11 +70,18 @@ def d1_outliers(err: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return (e > D1_ABS) & (e > D1_REL * np.abs(gt))
 
 
-def eval_mask(gt: np.ndarray, valid: np.ndarray, max_disp: float | None = None) -> np.ndarray:
-    """``bool [H, W]``: ``valid >= 0.5`` and, if ``max_disp`` is set, ``gt < max_disp``."""
-    m = np.asarray(valid) >= 0.5
+def eval_mask(gt, valid, max_disp: float | None = None):
+    """The one ground-truth mask (metrics, error pictures, the training loss):
+    ``bool [..., H, W]``, ``valid >= 0.5``, ``gt`` finite and, if ``max_disp`` is
+    set, ``gt < max_disp``. Operators only, so numpy arrays and (traced) jax
+    arrays both work; lists are taken as numpy arrays."""
+    if not hasattr(gt, "shape"):
+        gt = np.asarray(gt)
+    if not hasattr(valid, "shape"):
+        valid = np.asarray(valid)
+    m = (valid >= 0.5) & (abs(gt) < float("inf"))  # NaN and +-inf ground truth are never scored
     if max_disp is not None:
-        m &= np.asarray(gt) < max_disp
+        m = m & (gt < max_disp)
     return m
 
 
