@@ -67,7 +67,8 @@ class PromptStereoConfig:
     lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
     remat: bool = False  # jax.checkpoint the iteration body (training memory)
     # Unroll the iteration scan: XLA:CPU runs the weight-gradient convolutions inside a
-    # while loop on a slow path (0.93 s vs 18 ms measured), so CPU training unrolls.
+    # while loop on a slow path (0.93 s vs 18 ms measured), so CPU training unrolls
+    # (the training step sets it through resolve_unroll).
     unroll: bool = False
 
     def __post_init__(self):
@@ -172,3 +173,16 @@ def get_config(preset) -> PromptStereoConfig:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
     return PRESETS[preset]
+
+
+def resolve_unroll(requested: bool | None, backend: str | None = None) -> bool:
+    """Whether the refinement scan is unrolled (``PromptStereoConfig.unroll``): as
+    ``requested``, or for None on the CPU backend only (XLA:CPU's slow
+    weight-gradient convolutions inside a loop). ``backend`` defaults to jax's."""
+    if requested is not None:
+        return bool(requested)
+    if backend is None:
+        import jax
+
+        backend = jax.default_backend()
+    return backend == "cpu"

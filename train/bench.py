@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ps_jax.config import get_config
+from ps_jax.config import get_config, resolve_unroll
 from ps_jax.convert import reference_shapes
 from train.step import ORIGINAL_FREEZE, StepConfig, init_state, make_step
 
@@ -60,7 +60,7 @@ def measure(preset, size, batch, iters, remat, stop_disp_grad, dtype="float32", 
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     rec = {"preset": preset, "size": [h, w], "batch": batch, "iters": iters, "dtype": dtype, "remat": remat,
-           "stop_disp_grad": stop_disp_grad, "unroll": unroll if unroll is not None else jax.default_backend() == "cpu",
+           "stop_disp_grad": stop_disp_grad, "unroll": resolve_unroll(unroll),
            "backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
            "argument_bytes": int(mem.argument_size_in_bytes), "output_bytes": int(mem.output_size_in_bytes),
            "temp_bytes": int(mem.temp_size_in_bytes), "alias_bytes": int(mem.alias_size_in_bytes),

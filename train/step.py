@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import optax
 from flax import traverse_util
 
+from ps_jax.config import resolve_unroll
 from ps_jax.loss import sequence_loss
 from ps_jax.model import forward
 from train.schedule import one_cycle
@@ -53,7 +54,7 @@ class StepConfig:
     stop_disp_grad: bool = True  # the original's detach of the disparity each iteration
     max_disp: int | None = None  # loss mask bound; None = the model's max_disp
     freeze: tuple = ORIGINAL_FREEZE
-    unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (PromptStereoConfig.unroll)
+    unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (config.resolve_unroll)
 
 
 @jax.tree_util.register_dataclass
@@ -92,11 +93,9 @@ def merge(*trees):
     return traverse_util.unflatten_dict(flat)
 
 
-def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, unroll=False):
+def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None):
     """Full params + batch {left, right [B,H,W,3] 0..255; disp, valid [B,H,W]} ->
     (loss [], metrics dict of [] and terms [iters+1])."""
-    if unroll:
-        cfg = cfg.replace(unroll=True)
     out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
     f32 = lambda x: x.astype(jnp.float32)  # bf16 compute: the loss is taken in float32
     md = cfg.max_disp if max_disp is None else max_disp
@@ -195,11 +194,11 @@ def make_step(cfg, sc: StepConfig):
     """
     opt = make_optimizer(sc)
     sched = schedule(sc)
-    unroll = jax.default_backend() == "cpu" if sc.unroll is None else sc.unroll
+    cfg = cfg.replace(unroll=cfg.unroll or resolve_unroll(sc.unroll))
 
     def step(state: TrainState, const, batch):
         def objective(train):
-            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp, unroll)
+            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp)
 
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = opt.update(grads, state.opt_state, state.params)
