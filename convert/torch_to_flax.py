@@ -23,21 +23,6 @@ from ps_jax.torch_layout import CheckpointError
 TORCH_SUFFIXES = (".safetensors", ".pth", ".pt")
 
 
-def load_any(src, preset=None, max_disp=None, seed=0):
-    """-> (params, config, kind) from a torch file or a converted directory."""
-    src = Path(src)
-    if src.is_dir():
-        params, cfg = cv.load_orbax(src)
-        if max_disp is not None:
-            cfg = cfg.replace(max_disp=int(max_disp))
-        return params, cfg, "orbax"
-    state = cv.read_state_dict(src)
-    cfg = cv.infer_config(state, preset, max_disp)
-    if cv.is_dav2(state):
-        return cv.init_from_dav2(state, cfg, seed), cfg, "dav2"
-    return cv.params_from_state_dict(state, cfg), cfg, "promptstereo"
-
-
 def convert(src, dst, preset=None, max_disp=None, seed=0):
     """src (torch file or converted dir) -> dst (a directory, or a torch file by suffix).
 
@@ -47,7 +32,7 @@ def convert(src, dst, preset=None, max_disp=None, seed=0):
     dst = Path(dst)
     if dst.exists() and (not dst.is_dir() or any(dst.iterdir())):
         raise FileExistsError(f"output exists: {dst} (remove it or choose another name)")
-    params, cfg, kind = load_any(src, preset, max_disp, seed)
+    params, cfg, kind = cv.load_params(src, preset, max_disp, seed)
     if dst.suffix in TORCH_SUFFIXES:
         cv.save_torch(dst, params)
     else:

@@ -178,7 +178,6 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     on), False leaves jax's configuration alone. A folder the user set wins.
     """
     compile_cache.enable_compilation_cache(compilation_cache)
-    trained = True
     if path is None:
         if max_disp is None:
             max_disp = DEFAULT_WEIGHTS_MAX_DISP
@@ -188,23 +187,5 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
             cfg = cfg.replace(dtype=dtype, **({"max_disp": int(max_disp)} if max_disp else {}))
             return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny")
     path = Path(path)
-    if path.is_dir():
-        params, cfg = convert.load_orbax(path, preset)
-        if preset is not None:
-            cfg = get_config(preset).replace(max_disp=cfg.max_disp)
-    else:
-        state = convert.read_state_dict(path)
-        stored = None if convert.is_dav2(state) else convert.stored_config(path)
-        if stored is not None:  # a ps-jax export: its own config, checked against the request
-            if preset is not None:
-                convert.check_variant(stored.variant(), get_config(preset), path)
-            cfg = stored
-        else:
-            cfg = convert.infer_config(state, preset, max_disp)
-        if convert.is_dav2(state):
-            params, trained = convert.init_from_dav2(state, cfg, seed), False
-        else:
-            params = convert.params_from_state_dict(state, cfg)
-    if max_disp is not None:
-        cfg = cfg.replace(max_disp=int(max_disp))
-    return Model(params, cfg.replace(dtype=dtype), trained=trained, name=path.stem)
+    params, cfg, kind = convert.load_params(path, preset, max_disp, seed)
+    return Model(params, cfg.replace(dtype=dtype), trained=kind != "dav2", name=path.stem)

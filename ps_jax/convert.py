@@ -307,6 +307,51 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
     return ck.state_dict_to_params(fresh, reference_shapes(cfg))
 
 
+def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
+                ) -> Tuple[dict, PromptStereoConfig, str]:
+    """Any checkpoint -> ``(params, config, kind)``; the one dispatch over the file kinds.
+
+    ``kind`` is ``"orbax"`` (a folder written by `save_orbax`), ``"promptstereo"``
+    (official or exported .safetensors / .pth; an export's stored config is used,
+    checked against ``preset``) or ``"dav2"`` (a Depth Anything V2 .pth: the
+    original training's initialisation, seeded by ``seed``). ``preset`` (a name or
+    a config object) supplies what the shapes cannot tell and refuses another
+    variant; ``max_disp`` overrides the range.
+    """
+    path = Path(path)
+    if path.is_dir():
+        params, cfg = load_orbax(path, preset)
+        kind = "orbax"
+        if preset is not None:
+            cfg = get_config(preset).replace(max_disp=cfg.max_disp)
+    else:
+        state = read_state_dict(path)
+        stored = None if is_dav2(state) else stored_config(path)
+        if stored is not None:  # a ps-jax export: its own config, checked against the request
+            if preset is not None:
+                check_variant(stored.variant(), get_config(preset), path)
+            cfg = stored
+        else:
+            cfg = infer_config(state, preset, max_disp)
+        if is_dav2(state):
+            params, kind = init_from_dav2(state, cfg, seed), "dav2"
+        else:
+            params, kind = params_from_state_dict(state, cfg), "promptstereo"
+    if max_disp is not None:
+        cfg = cfg.replace(max_disp=int(max_disp))
+    return params, cfg, kind
+
+
+def check_same_weights(cfg: PromptStereoConfig, wanted: PromptStereoConfig, source) -> None:
+    """Refuse a loaded config whose weight fields (not the runtime ones) differ from
+    ``wanted``'s, naming each field."""
+    have, want = _weight_fields(cfg), _weight_fields(wanted)
+    diff = [f"{k}: checkpoint {json.dumps(have.get(k))}, requested {json.dumps(want.get(k))}"
+            for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)]
+    if diff:
+        raise ck.CheckpointError(f"{source} holds another model than the one requested (" + "; ".join(diff) + ")")
+
+
 def config_to_json(cfg: PromptStereoConfig) -> str:
     return json.dumps(dataclasses.asdict(cfg), indent=1)
 

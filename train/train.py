@@ -155,10 +155,9 @@ def build_params(tc, mcfg):
     if tc.init is None:
         # jitted: the eager Linen init runs the whole forward op by op (minutes on a CPU)
         return jax.jit(lambda key: init_params(mcfg, key))(jax.random.PRNGKey(tc.seed))
-    state = convert.read_state_dict(tc.init)
-    if convert.is_dav2(state):
-        return convert.init_from_dav2(state, mcfg, seed=tc.seed)
-    return convert.params_from_state_dict(state, mcfg)
+    params, cfg, _ = convert.load_params(tc.init, preset=mcfg, max_disp=mcfg.max_disp, seed=tc.seed)
+    convert.check_same_weights(cfg, mcfg, tc.init)
+    return params
 
 
 def build_loader(tc, step):
