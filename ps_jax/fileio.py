@@ -1,4 +1,5 @@
-"""Image and disparity file formats.
+"""Files: image, disparity and mask formats, atomic writes, and the disparity and
+bad-pixel pictures.
 
 Readers return NumPy arrays in the conventions of the evaluation pipeline:
 images are ``uint8 [H, W, 3]`` RGB, disparities ``float32 [H, W]`` in pixels
