@@ -213,6 +213,19 @@ def _png16(scale: float) -> GTReader:
     return functools.partial(_read_png16, scale)
 
 
+def _scene_entries(root: Path, names, left, right, gt_pattern: str | None, mask: str) -> list[Entry]:
+    """Entries of scene folders (Middlebury, ETH3D): ``<scene>/<gt>.pfm`` with
+    ``mask0nocc.png`` beside it where ``gt_pattern`` is set, else no ground truth."""
+    if gt_pattern is None:
+        _check_counts(root, left=left, right=right)
+        return [Entry(n, l, r) for n, l, r in zip(names, left, right)]
+    gts = glob_sorted(root, gt_pattern)
+    _check_counts(root, left=left, right=right, disparity=gts)
+    _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
+    return [Entry(n, l, r, g, g.parent / "mask0nocc.png", _pfm_with_mask(mask))
+            for n, l, r, g in zip(names, left, right, gts)]
+
+
 # ---------------------------------------------------------------------------
 # loaders
 
@@ -284,15 +297,7 @@ def middlebury(
     right = glob_sorted(root, rp)
     names = [p.parent.name for p in left]
     _check_keys(root, "left/right", names, [p.parent.name for p in right])
-    if has_gt:
-        gts = glob_sorted(root, gp)
-        _check_counts(root, left=left, right=right, disparity=gts)
-        _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
-        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png", _pfm_with_mask(mask))
-                   for n, l, r, g in zip(names, left, right, gts)]
-    else:
-        _check_counts(root, left=left, right=right)
-        entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
+    entries = _scene_entries(root, names, left, right, gp if has_gt else None, mask)
     label = f"Middlebury{year}{resolution if year == 'MiddEval3' else ''}"
     return StereoDataset(label, root, entries)
 
@@ -312,16 +317,8 @@ def eth3d(root: str | os.PathLike, split: str = "training", mask: str = "noc") -
     right = glob_sorted(root, rp)
     names = [p.parent.name for p in left]
     _check_keys(root, "left/right", names, [p.parent.name for p in right])
-    if split == "training":
-        gp = "two_view_training_gt/*/disp0GT.pfm"
-        gts = glob_sorted(root, gp)
-        _check_counts(root, left=left, right=right, disparity=gts)
-        _check_keys(root, "left/disparity", names, [p.parent.name for p in gts])
-        entries = [Entry(n, l, r, g, g.parent / "mask0nocc.png", _pfm_with_mask(mask))
-                   for n, l, r, g in zip(names, left, right, gts)]
-    else:
-        _check_counts(root, left=left, right=right)
-        entries = [Entry(n, l, r) for n, l, r in zip(names, left, right)]
+    gp = "two_view_training_gt/*/disp0GT.pfm" if split == "training" else None
+    entries = _scene_entries(root, names, left, right, gp, mask)
     return StereoDataset("ETH3D", root, entries)
 
 

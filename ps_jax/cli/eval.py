@@ -233,12 +233,7 @@ def run(args) -> int:
         todo.append(keep)
     if not any(todo):
         raise CLIError(f"none of the {total} samples can be read")
-    model = loading.load_model(args)
-    for line in loading.banner(model, args.dtype, args.iters):
-        print(line, flush=True)
-    model_max = loading.model_max_disp(model)
-    eval_max = args.eval_max_disp or metrics.protocol_max_disp(model_max)
-    refused = loading.check_memory(model, sizes, max_memory, args.skip_bad)
+    model, model_max, eval_max, refused = loading.load_for_run(args, sizes, max_memory)
     runner = Runner(model, args.iters, retime=not args.no_retime, refused=refused, max_memory=max_memory)
     results, rows = {}, []
     for n, dataset, keep in zip(names, built, todo):

@@ -116,12 +116,7 @@ def run(args) -> int:
         sizes.setdefault(run_shape, (pair.name, pair.left))
     if not good:
         raise CLIError(f"none of the {len(pairs)} pairs can be read")
-    model = loading.load_model(args)
-    for line in loading.banner(model, args.dtype, args.iters):
-        print(line, flush=True)
-    model_max = loading.model_max_disp(model)
-    eval_max = args.eval_max_disp or metrics.protocol_max_disp(model_max)
-    refused = loading.check_memory(model, sizes, max_memory, args.skip_bad)
+    model, model_max, eval_max, refused = loading.load_for_run(args, sizes, max_memory)
     if scale:
         for line in loading.memory_lines(model, sizes, scale):
             print(line, flush=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from .. import metrics
 from .errors import CLIError
 
 
@@ -36,6 +37,19 @@ def load_model(args):
         raise CLIError(f"cannot load checkpoint: {e}", where) from None
     print(f"loaded in {time.perf_counter() - t0:.1f} s", flush=True)
     return model
+
+
+def load_for_run(args, sizes: dict, max_memory: int | None):
+    """Load the model, print its banner and check the memory of every input size.
+
+    -> ``(model, model max_disp, the evaluation's mask limit, refused sizes)`` (see
+    :func:`check_memory`; the limit is ``--eval-max-disp`` or the protocol's)."""
+    model = load_model(args)
+    for line in banner(model, args.dtype, args.iters):
+        print(line, flush=True)
+    model_max = model_max_disp(model)
+    eval_max = args.eval_max_disp or metrics.protocol_max_disp(model_max)
+    return model, model_max, eval_max, check_memory(model, sizes, max_memory, args.skip_bad)
 
 
 def model_max_disp(model) -> float | None:
