@@ -69,17 +69,16 @@ def score_row(row: str, weights: Path, a) -> dict:
     import jax
     import ps_jax
     from ps_jax.examples import load_motorcycle
-    from ps_jax.metrics import image_metrics
+    from ps_jax.metrics import MetricAccumulator, image_metrics, protocol_max_disp
     from train.data.synthetic import SyntheticStereo
 
     model = ps_jax.load_model(weights)
     assert model.config.variant() == ps_jax.get_config("tiny" if row == "full" else f"tiny-{row}").variant()
     ds = SyntheticStereo(*a.crop, max_disp=52.0, length=a.val_pairs, seed=a.seed + 1000, photos="skimage")
-    epe, bad = [], []
-    for i in range(len(ds)):
-        s = ds[i]
-        r = image_metrics(model.predict(s["left"], s["right"], a.eval_iters), s["disp"], s["valid"] > 0.5, 2.0)
-        epe.append(r.epe), bad.append(r.bad)
+    scores = MetricAccumulator(2.0, protocol_max_disp(model.config.max_disp))
+    for _ in ps_jax.evaluate(model, ds.samples(), iters=a.eval_iters, threshold=2.0, scores=scores):
+        pass
+    synthetic = scores.summary()
     left, right, gt = load_motorcycle()
     known = np.isfinite(gt)
     disp = model.predict(left, right, a.eval_iters)
@@ -92,7 +91,7 @@ def score_row(row: str, weights: Path, a) -> dict:
         times[it] = time.perf_counter() - t
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(model.params))
     n_unit = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(model.params["update_block"]))
-    return dict(row=row, synthetic_epe=float(np.mean(epe)), synthetic_bad2=float(np.mean(bad)),
+    return dict(row=row, synthetic_epe=synthetic.epe, synthetic_bad2=synthetic.bad,
                 motorcycle_epe=moto.epe, motorcycle_bad2=moto.bad, s_per_iter=(times[12] - times[4]) / 8,
                 params=n_params, unit_params=n_unit)
 

@@ -187,7 +187,6 @@ def validate(tc, params, mcfg):
     -> dict 'val/<name>/epe', 'val/<name>/bad<thr>', 'val/mean_epe'."""
     from ps_jax import protocol
     from ps_jax.api import Model
-    from ps_jax.datasets import Sample
     from ps_jax.evaluation import evaluate
     from ps_jax.metrics import MetricAccumulator, protocol_max_disp
 
@@ -209,9 +208,7 @@ def validate(tc, params, mcfg):
 
         ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
                              photos=tc.synth_photos, photo_prob=tc.synth_photo_prob)
-        pairs = [ds[i] for i in range(len(ds))]
-        score("synthetic", [Sample(str(i), p["left"], p["right"], p["disp"], p["valid"]) for i, p in enumerate(pairs)],
-              2.0)
+        score("synthetic", ds.samples(), 2.0)
     for name, root in tc.val_sets:
         if Path(root).is_dir():
             score(name, protocol.build(name, root), protocol.eval_config(name).threshold)

@@ -422,3 +422,10 @@ class SyntheticStereo:
         out["sparse"] = False
         out["dilate"] = False
         return out
+
+    def samples(self):
+        """Every pair as a ``ps_jax.datasets.Sample`` named by its index (for ``ps_jax.evaluate``)."""
+        from ps_jax.datasets import Sample
+
+        pairs = (self[i] for i in range(len(self)))
+        return [Sample(str(i), d["left"], d["right"], d["disp"], d["valid"]) for i, d in enumerate(pairs)]
