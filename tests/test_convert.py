@@ -395,3 +395,12 @@ def test_square_transposed_conv_layout_against_torch(key, k, s, monkeypatch):
     keys = ck.transposed_conv_keys()
     monkeypatch.setattr(ck, "transposed_conv_keys", lambda: keys - {key})
     assert np.abs(run() - want).max() > 1e-2  # the wrong layout is visible in the numbers
+
+
+def test_check_same_weights_names_the_fields():
+    from ps_jax import get_config
+
+    cfg = get_config("tiny")
+    cv.check_same_weights(cfg.replace(dtype="bfloat16", max_disp=64, unroll=True), cfg, "x.pth")  # runtime only
+    with pytest.raises(ck.CheckpointError, match=r"x\.pth holds another model .*prompt_block: checkpoint \"merged\""):
+        cv.check_same_weights(cfg.replace(prompt_block="merged"), cfg, "x.pth")
