@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from . import metrics
-from .datasets import Sample
+
+if TYPE_CHECKING:  # the dataset layer (OpenCV) loads only where data is read
+    from .datasets import Sample
 
 __all__ = ["Runner", "ImageEval", "evaluate", "protocol_threshold"]
 
