@@ -345,3 +345,27 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     assert [x["step"] for x in rows] == list(range(first + 1, steps + 1))
     for x in rows:
         assert x["loss"] == want[x["step"]]  # bitwise: same program, same state, same batches
+
+
+@pytest.mark.slow  # compiles the tiny model's inference at 64x128
+def test_validate_scores_like_evaluate(tiny_params, tmp_path):
+    """train.validate goes through ps_jax.evaluate: the same numbers as predicting and
+    scoring each held-out pair by hand under the protocol (mask gt < 192, Bad-2)."""
+    import dataclasses
+
+    from ps_jax.api import Model
+    from ps_jax.metrics import image_metrics
+    from train.data.synthetic import SyntheticStereo
+    from train.train import load_config, validate
+
+    params, cfg = tiny_params
+    tc = dataclasses.replace(load_config("tiny-synthetic"), crop=(64, 128), val_synthetic=2, val_iters=2,
+                             synth_photos=None, val_sets=[("KITTI2015", str(tmp_path / "absent"))])
+    out = validate(tc, params, cfg)
+    assert sorted(out) == ["val/mean_epe", "val/synthetic/bad2", "val/synthetic/epe"]  # absent roots are left out
+    ds = SyntheticStereo(64, 128, max_disp=tc.synth_max_disp, length=2, seed=tc.seed + 1, photos=None)
+    model = Model(params, cfg, name="val")
+    rs = [image_metrics(model.predict(s.left, s.right, 2), s.disp, s.valid, 2.0, 192) for s in ds.samples()]
+    assert out["val/synthetic/epe"] == pytest.approx(np.mean([r.epe for r in rs]), rel=1e-6)
+    assert out["val/synthetic/bad2"] == pytest.approx(np.mean([r.bad for r in rs]), rel=1e-6)
+    assert out["val/mean_epe"] == out["val/synthetic/epe"]
