@@ -9,7 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from . import io
+from . import fileio
+from .metrics import eval_mask
 
 __all__ = ["color_range", "with_colorbar", "KITTI_LOG_COLORS", "kitti_error_map", "side_by_side",
            "scaled_shape", "resize_image", "upsample_disparity"]
@@ -43,7 +44,7 @@ def color_range(disp: np.ndarray, vmin: float | None = None, vmax: float | None 
         return float(vmin), float(vmax)
     if gt is not None:
         g = np.asarray(gt[0], dtype=np.float64)
-        vals = g[(np.asarray(gt[1]) >= 0.5) & np.isfinite(g)]
+        vals = g[eval_mask(g, np.asarray(gt[1]))]
         lo_hi = (vals.min(), vals.max()) if vals.size else None
     else:
         d = np.asarray(disp, dtype=np.float64)
@@ -60,7 +61,7 @@ def with_colorbar(picture: np.ndarray, vmin: float, vmax: float, cmap: str = "je
     """``picture [H, W, 3]`` with a vertical colour bar (``vmax`` at the top) and its end labels on the right."""
     h = picture.shape[0]
     ramp = np.linspace(vmax, vmin, h)[:, None] * np.ones((1, 16))
-    bar = io.colorize(ramp, cmap=cmap, vmin=vmin, vmax=vmax)
+    bar = fileio.colorize(ramp, cmap=cmap, vmin=vmin, vmax=vmax)
     panel = np.full((h, width, 3), 255, np.uint8)
     panel[:, 4:20] = bar
     scale = max(0.3, min(0.5, h / 400))
@@ -77,7 +78,7 @@ def kitti_error_map(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray, abs_px:
     counts as the largest error."""
     p = np.asarray(pred, dtype=np.float64)
     g = np.asarray(gt, dtype=np.float64)
-    v = (np.asarray(valid) >= 0.5) & np.isfinite(g)
+    v = eval_mask(g, np.asarray(valid))
     if not (p.shape == g.shape == v.shape) or p.ndim != 2:
         raise ValueError(f"kitti_error_map needs equal [H,W] shapes, got {p.shape}, {g.shape}, {v.shape}")
     with np.errstate(invalid="ignore", divide="ignore"):

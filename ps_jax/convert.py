@@ -1,6 +1,8 @@
-"""Checkpoint files: official PromptStereo (.safetensors / .pth), Depth Anything V2
-(.pth), converted orbax directories; config inference from tensor shapes; the
-original training's initialisation from a DAv2 checkpoint; export back to torch."""
+"""Model weight files, read, written and converted: official PromptStereo
+(.safetensors / .pth), Depth Anything V2 (.pth), converted orbax directories; config inference from tensor shapes; the
+original training's initialisation from a DAv2 checkpoint; export back to torch.
+The key rules are `torch_layout.py`; training-state checkpoints are
+`train/checkpoints.py`."""
 from __future__ import annotations
 
 import collections.abc
@@ -16,7 +18,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from . import checkpoint as ck
+from . import torch_layout as ck
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
 from .model import init_params
 
@@ -365,6 +367,51 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
     return ck.state_dict_to_params(fresh, reference_shapes(cfg))
 
 
+def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
+                ) -> Tuple[dict, PromptStereoConfig, str]:
+    """Any checkpoint -> ``(params, config, kind)``; the one dispatch over the file kinds.
+
+    ``kind`` is ``"orbax"`` (a folder written by `save_orbax`), ``"promptstereo"``
+    (official or exported .safetensors / .pth; an export's stored config is used,
+    checked against ``preset``) or ``"dav2"`` (a Depth Anything V2 .pth: the
+    original training's initialisation, seeded by ``seed``). ``preset`` (a name or
+    a config object) supplies what the shapes cannot tell and refuses another
+    variant; ``max_disp`` overrides the range.
+    """
+    path = Path(path)
+    if path.is_dir():
+        params, cfg = load_orbax(path, preset)
+        kind = "orbax"
+        if preset is not None:
+            cfg = get_config(preset).replace(max_disp=cfg.max_disp)
+    else:
+        state = read_state_dict(path)
+        stored = None if is_dav2(state) else stored_config(path)
+        if stored is not None:  # a ps-jax export: its own config, checked against the request
+            if preset is not None:
+                check_variant(stored.variant(), get_config(preset), path)
+            cfg = stored
+        else:
+            cfg = infer_config(state, preset, max_disp)
+        if is_dav2(state):
+            params, kind = init_from_dav2(state, cfg, seed), "dav2"
+        else:
+            params, kind = params_from_state_dict(state, cfg), "promptstereo"
+    if max_disp is not None:
+        cfg = cfg.replace(max_disp=int(max_disp))
+    return params, cfg, kind
+
+
+def check_same_weights(cfg: PromptStereoConfig, wanted: PromptStereoConfig, source) -> None:
+    """Refuse a loaded config whose weight fields (not the runtime ones) differ from
+    ``wanted``'s, naming each field."""
+    have, want = _weight_fields(cfg), _weight_fields(wanted)
+    diff = [f"{k}: checkpoint {json.dumps(have.get(k))}, requested {json.dumps(want.get(k))}"
+            for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)]
+    if diff:
+        raise ck.CheckpointError(f"{source} holds another model than the one requested (" + "; ".join(diff) + ")")
+
+
 def config_to_json(cfg: PromptStereoConfig) -> str:
     return json.dumps(dataclasses.asdict(cfg), indent=1)
 
@@ -414,13 +461,13 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
     import shutil
 
     import orbax.checkpoint as ocp
-    from . import io as psio
+    from . import fileio
     directory = Path(directory).resolve()
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise FileExistsError(f"output directory is not empty: {directory}")
     check_finite({"/".join(p): np.asarray(v) for p, v in traverse_util.flatten_dict(params).items()}, "params to save")
     directory.parent.mkdir(parents=True, exist_ok=True)
-    psio.clean_stale_tmp(directory)
+    fileio.clean_stale_tmp(directory)
     tmp = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -435,7 +482,7 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
         if directory.exists():
             directory.rmdir()  # empty (checked above)
         os.rename(tmp, directory)
-        psio.fsync_dir(directory.parent)
+        fileio.fsync_dir(directory.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -556,7 +603,7 @@ def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
     params are refused. With `cfg`, a .safetensors also carries the ps-jax config in
     its metadata.
     """
-    from . import io as psio
+    from . import fileio
     path = Path(path)
     state = ck.params_to_state_dict(params)
     check_finite(state, "params to export")
@@ -566,10 +613,10 @@ def save_torch(path, params, metadata: Optional[Dict[str, str]] = None,
         if cfg is not None:
             meta["ps_jax_config"] = json.dumps(dataclasses.asdict(cfg))
         data = save(state, metadata=meta)
-        with psio.atomic_write(path, "wb") as f:
+        with fileio.atomic_write(path, "wb") as f:
             f.write(data)
     else:
         import torch
-        with psio.atomic_write(path, "wb") as f:
+        with fileio.atomic_write(path, "wb") as f:
             # np.array copies: arrays read back from jax are read-only, torch wants writable memory
             torch.save({k: torch.from_numpy(np.array(v, np.float32)) for k, v in state.items()}, f)

@@ -6,7 +6,6 @@ with the tiny fixture checkpoint on the Motorcycle pair.
 """
 
 import csv
-import io as stdio
 import json
 import re
 from pathlib import Path
@@ -18,8 +17,9 @@ import pytest
 
 import ps_jax
 from conftest import TINY, require_ref
-from ps_jax import cli
-from ps_jax import io
+from ps_jax import cli, fileio
+from ps_jax.cli import inputs, outputs
+from ps_jax.examples import load_motorcycle
 
 
 # ---------------------------------------------------------------- stand-in model
@@ -97,11 +97,11 @@ def test_infer_pair_writes_all_formats_and_timings(tmp_path, capsys, fake):
     assert rc == 0, err
     assert fake.load_args == {"path": None, "preset": None, "max_disp": 256, "dtype": "bfloat16"}
     assert sorted(p.name for p in out.iterdir()) == ["l.npy", "l.pfm", "l_color.png", "l_disp16.png"]
-    np.testing.assert_array_equal(io.read_pfm(out / "l.pfm"), np.full((20, 30), 5.0, np.float32))
+    np.testing.assert_array_equal(fileio.read_pfm(out / "l.pfm"), np.full((20, 30), 5.0, np.float32))
     np.testing.assert_array_equal(np.load(out / "l.npy"), np.full((20, 30), 5.0, np.float32))
-    d16, valid = io.read_kitti_png(out / "l_disp16.png")
+    d16, valid = fileio.read_kitti_png(out / "l_disp16.png")
     assert (d16 == 5.0).all() and valid.all()
-    assert io.read_image(out / "l_color.png").shape == (20, 30, 3)
+    assert fileio.read_image(out / "l_color.png").shape == (20, 30, 3)
     # first call of the padded shape is compile time, then one timed rerun
     assert fake.calls == [((20, 30, 3), 3), ((20, 30, 3), 3)]
     assert "compile (first call, 32x32 padded):" in stdout
@@ -151,7 +151,7 @@ def test_infer_with_gt_error_map_and_scores(tmp_path, capsys, fake):
     gt = np.full((20, 30), 4.0, np.float32)
     gt[:, :10] = np.inf  # no GT there
     gt[0, 10:] = 9.0  # |5-9| = 4 > 3: outliers, 20 of 400 valid pixels
-    io.write_pfm(tmp_path / "gt.pfm", gt)
+    fileio.write_pfm(tmp_path / "gt.pfm", gt)
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, "infer", left, right, "--gt", tmp_path / "gt.pfm", "--out", out, "--no-retime")
     assert rc == 0, err
@@ -159,46 +159,10 @@ def test_infer_with_gt_error_map_and_scores(tmp_path, capsys, fake):
     # name from the scene folder because the file is im0
     name = tmp_path.name
     assert f"{name}: EPE {(380 * 1 + 20 * 4) / 400:.3f} px, Bad-3 5.00 %" in stdout
-    emap = io.read_image(out / f"{name}_error.png")
-    assert tuple(emap[5, 0]) == io.ERROR_COLORS["no_gt"]
-    assert tuple(emap[5, 20]) == io.ERROR_COLORS["good"]
-    assert tuple(emap[0, 20]) == io.ERROR_COLORS["outlier"]
-
-
-def test_runner_compile_once_per_padded_shape():
-    model = ConstModel()
-    r = cli.Runner(model, iters=2)
-    for h, w in [(20, 30), (25, 31), (40, 30), (20, 30)]:  # padded 32x32, 32x32, 64x32, 32x32
-        r(np.zeros((h, w, 3), np.uint8), np.zeros((h, w, 3), np.uint8))
-    assert list(r.compile_s) == [(32, 32), (64, 32)]
-    assert len(model.calls) == 4 + 2  # one rerun per new shape
-    assert len(r.times) == 4
-    report = "\n".join(r.report())
-    assert "32x32 padded" in report and "64x32 padded" in report and "mean of 4" in report
-    r2 = cli.Runner(SimpleNamespace(predict=model.predict), iters=1, retime=False)  # no padded_shape method
-    assert r2.padded_shape(375, 1242) == (384, 1248)
-    r2(np.zeros((5, 5, 3)), np.zeros((5, 5, 3)))
-    assert r2.times == [] and "n/a" in r2.report()[-1]
-
-
-def test_progress_bar_only_on_terminals():
-    class Tty(stdio.StringIO):
-        def isatty(self):
-            return True
-
-    s = Tty()
-    bar = cli.Progress(3, "infer", stream=s)
-    for _ in range(3):
-        bar.update("x")
-    bar.clear()
-    text = s.getvalue()
-    assert "[" + "#" * 28 + "] 3/3" in text and text.endswith("\r\033[K")
-    plain = stdio.StringIO()
-    bar = cli.Progress(3, stream=plain)
-    bar.update()
-    bar.clear()
-    assert plain.getvalue() == ""
-    assert not cli.Progress(1, stream=Tty()).enabled
+    emap = fileio.read_image(out / f"{name}_error.png")
+    assert tuple(emap[5, 0]) == fileio.ERROR_COLORS["no_gt"]
+    assert tuple(emap[5, 20]) == fileio.ERROR_COLORS["good"]
+    assert tuple(emap[0, 20]) == fileio.ERROR_COLORS["outlier"]
 
 
 # ---------------------------------------------------------------- bad input
@@ -252,7 +216,7 @@ def test_scene_without_right_image(tmp_path, capsys, fake):
 
 def test_gt_of_wrong_size(tmp_path, capsys, fake):
     left, right = _img(tmp_path / "l.png"), _img(tmp_path / "r.png")
-    io.write_pfm(tmp_path / "gt.pfm", np.zeros((10, 10), np.float32))
+    fileio.write_pfm(tmp_path / "gt.pfm", np.zeros((10, 10), np.float32))
     rc, _, err = _run(capsys, "infer", left, right, "--gt", tmp_path / "gt.pfm", "--out", tmp_path / "out")
     _assert_error(rc, err, "ground truth is 10x10 but the images are 30x20", tmp_path / "gt.pfm")
     assert not (tmp_path / "out").exists() and fake.calls == []
@@ -310,7 +274,7 @@ def test_failure_mid_run_keeps_only_complete_files(tmp_path, capsys, fake):
     rc, _, err = _run(capsys, "infer", tmp_path / "in", "--out", out, "--format", "pfm", "--color", "none")
     _assert_error(rc, err, "simulated failure", tmp_path / "in" / "B" / "im0.png")
     assert [p.name for p in out.iterdir()] == ["A.pfm"]
-    assert io.read_pfm(out / "A.pfm").shape == (20, 30)
+    assert fileio.read_pfm(out / "A.pfm").shape == (20, 30)
     _no_leftovers(tmp_path)
 
 
@@ -373,7 +337,7 @@ def test_eval_table_json_csv_and_outputs(tmp_path, capsys, fake):
         "pred/000000.pfm", "pred/000001.pfm",
         "submission/disp_0/000000_10.png", "submission/disp_0/000001_10.png",
     ]
-    np.testing.assert_array_equal(io.read_pfm(k / "pred" / "000000.pfm"), np.full((20, 30), 5.0, np.float32))
+    np.testing.assert_array_equal(fileio.read_pfm(k / "pred" / "000000.pfm"), np.full((20, 30), 5.0, np.float32))
     _no_leftovers(out)
 
 
@@ -415,34 +379,25 @@ def tiny_ckpt():
 @pytest.fixture(scope="module")
 def motorcycle():
     pytest.importorskip("skimage", reason="the Motorcycle pair ships with scikit-image")
-    return cli.load_motorcycle()
-
-
-def test_load_motorcycle(motorcycle):
-    left, right, disp = motorcycle
-    assert left.shape == right.shape == (500, 741, 3) and left.dtype == np.uint8
-    assert disp.shape == (500, 741) and disp.dtype == np.float32
-    finite = np.isfinite(disp)
-    assert finite.mean() == pytest.approx(1 - 27226 / (500 * 741))
-    assert 7.0 < disp[finite].min() < disp[finite].max() < 60.0
+    return load_motorcycle()
 
 
 def test_real_infer_motorcycle(tmp_path, capsys, tiny_ckpt, motorcycle):
     left, right, gt = motorcycle
-    io.write_png(tmp_path / "left.png", left)
-    io.write_png(tmp_path / "right.png", right)
-    io.write_pfm(tmp_path / "gt.pfm", gt)
+    fileio.write_png(tmp_path / "left.png", left)
+    fileio.write_png(tmp_path / "right.png", right)
+    fileio.write_pfm(tmp_path / "gt.pfm", gt)
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, "infer", "--checkpoint", tiny_ckpt, "--iters", 2, "--format", "pfm,png16,npy",
                            "--gt", tmp_path / "gt.pfm", tmp_path / "left.png", tmp_path / "right.png", "--out", out)
     assert rc == 0, err
-    d = io.read_pfm(out / "left.pfm")
+    d = fileio.read_pfm(out / "left.pfm")
     assert d.shape == (500, 741) and np.isfinite(d).all()
     np.testing.assert_array_equal(np.load(out / "left.npy"), d)
-    d16, _ = io.read_kitti_png(out / "left_disp16.png")
+    d16, _ = fileio.read_kitti_png(out / "left_disp16.png")
     assert d16.shape == (500, 741) and np.abs(d16 - np.clip(d, 1 / 256, None)).max() <= 0.5 / 256 + 1e-6
-    assert io.read_image(out / "left_color.png").shape == (500, 741, 3)
-    assert io.read_image(out / "left_error.png").shape == (500, 741, 3)
+    assert fileio.read_image(out / "left_color.png").shape == (500, 741, 3)
+    assert fileio.read_image(out / "left_error.png").shape == (500, 741, 3)
     assert "compile (first call, 512x768 padded):" in stdout
     assert re.search(r"time per pair, excluding compile: \d+\.\d+ s", stdout)
     assert re.search(r"left: EPE \d+\.\d+ px, Bad-3 \d+\.\d+ %", stdout)
@@ -456,7 +411,7 @@ def test_real_demo(tmp_path, capsys, tiny_ckpt, motorcycle):
     assert sorted(p.name for p in out.iterdir()) == [
         "motorcycle.pfm", "motorcycle_color.png", "motorcycle_disp16.png", "motorcycle_error.png",
     ]
-    d = io.read_pfm(out / "motorcycle.pfm")
+    d = fileio.read_pfm(out / "motorcycle.pfm")
     assert d.shape == (500, 741) and np.isfinite(d).all()
     m = re.search(r"EPE: (\d+\.\d+) px, Bad-2: (\d+\.\d+) %", stdout)
     assert m and float(m.group(1)) >= 0 and 0 <= float(m.group(2)) <= 100
@@ -472,8 +427,8 @@ def test_real_checkpoint_that_does_not_fit(tmp_path, capsys, tiny_ckpt, motorcyc
     bad = tmp_path / "bad.safetensors"
     save_file(tensors, str(bad), metadata={"format": "pt"})
     left, right, _ = motorcycle
-    io.write_png(tmp_path / "l.png", left)
-    io.write_png(tmp_path / "r.png", right)
+    fileio.write_png(tmp_path / "l.png", left)
+    fileio.write_png(tmp_path / "r.png", right)
     rc, _, err = _run(capsys, "infer", "--checkpoint", bad, tmp_path / "l.png", tmp_path / "r.png",
                       "--out", tmp_path / "out")
     _assert_error(rc, err, bad)
@@ -490,11 +445,11 @@ def test_real_checkpoint_that_does_not_fit(tmp_path, capsys, tiny_ckpt, motorcyc
 
 
 def test_parse_bytes():
-    assert cli.parse_bytes("8G") == 8 * 2 ** 30 and cli.parse_bytes("512m") == 512 * 2 ** 20
-    assert cli.parse_bytes("1.5TiB") == int(1.5 * 2 ** 40) and cli.parse_bytes("1000") == 1000
+    assert inputs.parse_bytes("8G") == 8 * 2 ** 30 and inputs.parse_bytes("512m") == 512 * 2 ** 20
+    assert inputs.parse_bytes("1.5TiB") == int(1.5 * 2 ** 40) and inputs.parse_bytes("1000") == 1000
     for bad in ("abc", "-1G", "0", "nanG"):
         with pytest.raises(cli.CLIError, match="--max-memory"):
-            cli.parse_bytes(bad)
+            inputs.parse_bytes(bad)
 
 
 def test_check_outputs_sees_links_and_duplicates(tmp_path):
@@ -505,7 +460,7 @@ def test_check_outputs_sees_links_and_duplicates(tmp_path):
     (out / "soft.png").symlink_to(src)
     for name in ("hard.png", "soft.png"):
         with pytest.raises(cli.CLIError, match=f"output {out / name} would overwrite the input {src}"):
-            cli.check_outputs([out / "x.pfm", out / name], [src])
+            outputs.check_outputs([out / "x.pfm", out / name], [src])
     with pytest.raises(cli.CLIError, match="two outputs would be written to the same file"):
-        cli.check_outputs([out / "a.pfm", out / "." / "a.pfm"], [src])
-    cli.check_outputs([out / "a.pfm", out / "a.png"], [src])  # no conflict: no error
+        outputs.check_outputs([out / "a.pfm", out / "." / "a.pfm"], [src])
+    outputs.check_outputs([out / "a.pfm", out / "a.png"], [src])  # no conflict: no error

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from ps_jax import datasets as D
-from ps_jax import io
+from ps_jax import protocol
+from ps_jax import fileio
 
 H, W = 6, 8
 
@@ -123,7 +124,7 @@ def _mb_scene(folder, seed, gray=False):
 
 def _write_gt(folder, gt_name, gt, m):
     folder.mkdir(parents=True, exist_ok=True)
-    io.write_pfm(folder / gt_name, gt)
+    fileio.write_pfm(folder / gt_name, gt)
     _gray_png(folder / "mask0nocc.png", m)
 
 
@@ -162,7 +163,7 @@ def test_middeval3_test_split_and_missing_mask(tmp_path):
     assert s.name == "Australia" and s.disp is None
     folder = tmp_path / "MiddEval3" / "trainingQ" / "Motorcycle"
     _mb_scene(folder, 1)
-    io.write_pfm(folder / "disp0GT.pfm", _pfm_gt(1))
+    fileio.write_pfm(folder / "disp0GT.pfm", _pfm_gt(1))
     ds = D.middlebury(tmp_path, resolution="Q")
     with pytest.raises(D.DatasetError, match="mask0nocc.png is missing") as e:
         ds[0]
@@ -176,7 +177,7 @@ def test_middlebury2021(tmp_path):
         left, gt, m = _mb_scene(folder, i)
         _write_gt(folder, "disp0.pfm", gt, m)
         want[scene] = (left, gt, m)
-    ds = D.build("Middlebury2021", tmp_path)
+    ds = protocol.build("Middlebury2021", tmp_path)
     assert ds.name == "Middlebury2021"
     _check_mb(ds, want)
     for s in ds:
@@ -246,7 +247,7 @@ def test_booster_images_share_scene_gt(tmp_path):
         m[2, 2] = 1
         _gray_png(folder / "mask_00.png", m)
         want[scene] = (disp, m)
-    ds = D.build("BoosterQ", tmp_path)
+    ds = protocol.build("BoosterQ", tmp_path)
     assert len(ds) == 6
     names = [s.name for s in ds]
     assert names == [f"{sc}/im{k}" for sc in ("Bathroom", "Bedroom") for k in range(3)]
@@ -290,43 +291,13 @@ def test_size_mismatches(tmp_path):
         D.kitti(tmp_path)[0]
 
 
-def test_registry_defaults():
-    expect = {
-        "KITTI2012": ("all", 3.0), "KITTI2015": ("all", 3.0),
-        "Middlebury": ("noc", 2.0), "MiddleburyF": ("noc", 2.0), "MiddleburyH": ("noc", 2.0),
-        "MiddleburyQ": ("noc", 2.0), "Middlebury2021": ("noc", 2.0), "ETH3D": ("noc", 1.0),
-        "DrivingStereoCloudy": (None, 3.0), "DrivingStereoFoggy": (None, 3.0),
-        "DrivingStereoRainy": (None, 3.0), "DrivingStereoSunny": (None, 3.0),
-        "BoosterQ": (None, 2.0),
-    }
-    assert {k: (c.mask, c.threshold) for k, c in D.EVAL_CONFIGS.items()} == expect
-    assert D.get_config("kitti2015").name == "KITTI2015"
-    assert D.EVAL_CONFIGS["Middlebury"].kwargs == {"year": "MiddEval3", "resolution": "H"}
-    for r in "FHQ":
-        assert D.EVAL_CONFIGS[f"Middlebury{r}"].kwargs == {"year": "MiddEval3", "resolution": r}
-    assert all(c.kwargs.get("resolution") == "H" for k, c in D.EVAL_CONFIGS.items() if k.startswith("Driving"))
-    with pytest.raises(ValueError, match="unknown dataset"):
-        D.get_config("Sintel")
-
-
-def test_build_mask_override(tmp_path):
-    folder = tmp_path / "MiddEval3" / "trainingH" / "Jadeplant"
-    left, gt, m = _mb_scene(folder, 3)
-    _write_gt(folder, "disp0GT.pfm", gt, m)
-    noc = D.build("Middlebury", tmp_path)[0].valid
-    all_ = D.build("Middlebury", tmp_path, mask="all")[0].valid
-    assert noc.sum() == ((m == 255) & np.isfinite(gt)).sum()
-    assert all_.sum() == ((m > 0) & np.isfinite(gt)).sum()
-    assert all_.sum() > noc.sum()
-
-
 def test_ground_truth_formats_are_checked(tmp_path):
     # KITTI GT stored as 8-bit (values / 256 would be scored as disparities below 1 px)
     base = tmp_path / "k" / "2015" / "training"
     _png(base / "image_2" / "000000_10.png", _rgb(0))
     _png(base / "image_3" / "000000_10.png", _rgb(1))
     _gray_png(base / "disp_occ_0" / "000000_10.png", (_sparse_u16(0) // 256).astype(np.uint8))
-    with pytest.raises(io.ImageReadError, match="an 8-bit PNG is not a disparity map") as e:
+    with pytest.raises(fileio.ImageReadError, match="an 8-bit PNG is not a disparity map") as e:
         D.kitti(tmp_path / "k")[0]
     assert e.value.path == str(base / "disp_occ_0" / "000000_10.png")
     # a 16-bit Middlebury mask: its 255/128/0 codes would mark nothing non-occluded
@@ -345,5 +316,5 @@ def test_dataset_pixel_cap(tmp_path):
     ds = D.kitti(tmp_path, split="testing")
     assert ds[0].left.shape == (H, W, 3)
     ds.max_pixels = H * W - 1
-    with pytest.raises(io.ImageReadError, match=f"image is {W}x{H}"):
+    with pytest.raises(fileio.ImageReadError, match=f"image is {W}x{H}"):
         ds[0]

@@ -7,7 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from ps_jax import io as psio
+from ps_jax import fileio
+from ps_jax.datasets import DatasetError
 from train.data import readers
 from train.data.readers import FileDataset, build_mix
 
@@ -18,7 +19,7 @@ def _img(path, seed=0):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     im = np.random.default_rng(seed).integers(0, 256, (H, W, 3), dtype=np.uint8)
     if path.endswith(".png"):
-        psio.write_png(path, im)
+        fileio.write_png(path, im)
     else:
         cv2.imwrite(path, im[:, :, ::-1])
     return im
@@ -43,14 +44,14 @@ def test_sceneflow(tmp_path):
         im = _img(os.path.join(root, rel), k)
         _img(os.path.join(root, rel.replace("left", "right")), k + 10)
         d = np.random.default_rng(k).uniform(-1, 50, (H, W)).astype(np.float32)
-        psio.write_pfm(os.path.join(root, rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm")), d)
+        fileio.write_pfm(os.path.join(root, rel.replace("frames_finalpass", "disparity").replace(".png", ".pfm")), d)
         gts.append((im, d))
     samples = readers.sceneflow(root)
     assert len(samples) == 3
     by_name = {os.path.relpath(s.left, root): s for s in samples}
     for k, rel in enumerate(lefts):
         s = by_name[rel]
-        assert s.right.endswith(rel.replace("left", "right")) and not s.sparse
+        assert str(s.right).endswith(rel.replace("left", "right")) and not s.sparse
         assert s.dilate == ("mm_focallength" in rel)
         out = readers.load(s)
         np.testing.assert_array_equal(out["left"], gts[k][0])  # PNG is lossless: exact RGB
@@ -65,7 +66,7 @@ def test_foundation_stereo(tmp_path):
     _img(str(base / "left/rgb/000.jpg"))
     _img(str(base / "right/rgb/000.jpg"))
     os.makedirs(base / "left/disparity")
-    psio.write_png(str(base / "left/disparity/000.png"), rgb)  # RGB-encoded disparity
+    fileio.write_png(str(base / "left/disparity/000.png"), rgb)  # RGB-encoded disparity
     (s,) = readers.foundation_stereo(str(tmp_path))
     out = readers.load(s)
     r, g, b = (rgb[..., i].astype(np.float64) for i in range(3))
@@ -130,7 +131,7 @@ def test_vkitti2(tmp_path):
         _img(str(frames / f"rgb/Camera_{cam}/rgb_00000.jpg"), cam)
     _u16(str(frames / "depth/Camera_0/depth_00000.png"), depth)
     (s,) = readers.vkitti2(str(tmp_path))
-    assert "Camera_1" in s.right
+    assert "Camera_1" in str(s.right)
     out = readers.load(s)
     want = np.float32(725.0087 * 0.532725 * 100) / depth.astype(np.float32)
     want[2, 3] = 0
@@ -170,9 +171,9 @@ def test_mix_weights_and_errors(tmp_path):
     mix = build_mix([("crestereo", 2)], roots)
     assert len(mix) == 2 and mix[0] == mix[1]
     assert len(FileDataset(mix)) == 2 and FileDataset(mix)[1]["disp"].shape == (H, W)
-    with pytest.raises(FileNotFoundError, match="tartanair.*tartanair"):
+    with pytest.raises(DatasetError, match="tartanair.*tartanair"):
         build_mix([("tartanair", 1)], roots)  # root folder does not exist
-    with pytest.raises(FileNotFoundError, match="foundation_stereo"):
+    with pytest.raises(DatasetError, match="foundation_stereo"):
         build_mix("unlimited", roots)  # first dataset of the mix has no root
     with pytest.raises(KeyError):
         build_mix([("nope", 1)], roots)

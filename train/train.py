@@ -37,6 +37,8 @@ import typing
 import jax
 import numpy as np
 
+from ps_jax.progress import bar_text
+
 __all__ = ["load_config", "known_configs", "parse_args", "config_changes", "run", "main",
            "EX_USAGE", "EX_DIVERGED"]
 
@@ -159,10 +161,9 @@ def build_params(tc, mcfg):
     if tc.init is None:
         # jitted: the eager Linen init runs the whole forward op by op (minutes on a CPU)
         return jax.jit(lambda key: init_params(mcfg, key))(jax.random.PRNGKey(tc.seed))
-    state = convert.read_state_dict(tc.init)
-    if convert.is_dav2(state):
-        return convert.init_from_dav2(state, mcfg, seed=tc.seed)
-    return convert.params_from_state_dict(state, mcfg)
+    params, cfg, _ = convert.load_params(tc.init, preset=mcfg, max_disp=mcfg.max_disp, seed=tc.seed)
+    convert.check_same_weights(cfg, mcfg, tc.init)
+    return params
 
 
 def build_loader(tc, step):
@@ -186,19 +187,23 @@ def build_loader(tc, step):
 
 
 def validate(tc, params, mcfg):
-    """EPE / Bad-x on the held-out synthetic pairs and every val set whose root exists.
+    """EPE / Bad-x on the held-out synthetic pairs and every val set whose root exists,
+    scored by ``ps_jax.evaluate`` as ``ps-jax eval`` scores (the protocol's mask limit:
+    192, or the model's range where larger).
     -> dict 'val/<name>/epe', 'val/<name>/bad<thr>', 'val/mean_epe'."""
-    from ps_jax import datasets
+    from ps_jax import protocol
     from ps_jax.api import Model
-    from ps_jax.metrics import MetricAccumulator
+    from ps_jax.evaluation import evaluate
+    from ps_jax.metrics import MetricAccumulator, protocol_max_disp
 
     model = Model(params, mcfg.replace(dtype="float32", remat=False), name="val")
+    max_disp = protocol_max_disp(mcfg.max_disp)
     out, epes = {}, []
 
-    def score(name, samples, thr):
-        acc = MetricAccumulator(thr, mcfg.max_disp)
-        for i, (left, right, disp, valid) in enumerate(samples):
-            acc.add(str(i), model.predict(left, right, tc.val_iters), disp, valid)
+    def score(name, dataset, thr):
+        acc = MetricAccumulator(thr, max_disp)
+        for _ in evaluate(model, dataset, iters=tc.val_iters, threshold=thr, max_disp=max_disp, scores=acc):
+            pass
         s = acc.summary()
         if s.epe is not None:
             out[f"val/{name}/epe"], out[f"val/{name}/bad{thr:g}"] = s.epe, s.bad
@@ -209,13 +214,10 @@ def validate(tc, params, mcfg):
 
         ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
                              photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style)
-        score("synthetic", ((s["left"], s["right"], s["disp"], s["valid"]) for s in map(ds.__getitem__, range(len(ds)))), 2.0)
+        score("synthetic", ds.samples(), 2.0)
     for name, root in tc.val_sets:
-        if not Path(root).is_dir():
-            continue
-        ds = datasets.build(name, root)
-        score(name, ((s.left, s.right, s.disp, s.valid) for s in ds if s.disp is not None),
-              datasets.get_config(name).threshold)
+        if Path(root).is_dir():
+            score(name, protocol.build(name, root), protocol.eval_config(name).threshold)
     if epes:
         out["val/mean_epe"] = float(np.mean(epes))
     return out
@@ -256,8 +258,8 @@ class Logger:
             for k, v in metrics.items():
                 self.tb.add_scalar(k if "/" in k else f"train/{k}", float(v), step)
         if "loss" in metrics:
-            bar = "#" * int(20 * step / self.total)
-            print(f"step {step}/{self.total} [{bar:<20}] loss {metrics['loss']:.4f} epe {metrics['epe']:.3f} "
+            bar = bar_text(step / self.total, 20, empty=" ")
+            print(f"step {step}/{self.total} {bar} loss {metrics['loss']:.4f} epe {metrics['epe']:.3f} "
                   f"1px {metrics['1px']:.3f} 3px {metrics['3px']:.3f} 5px {metrics['5px']:.3f} "
                   f"lr {metrics['lr']:.2e} | {rate:.2f} step/s ETA {_hms(eta)}", flush=True)
         else:

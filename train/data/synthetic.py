@@ -43,7 +43,7 @@ def load_photos(source):
     """"skimage" or a sequence of image paths -> tuple of uint8 [h, w, 3] arrays."""
     import cv2
 
-    from ps_jax.io import read_image
+    from ps_jax.fileio import read_image
 
     if isinstance(source, str) and source == "skimage":
         try:
@@ -517,3 +517,10 @@ class SyntheticStereo:
         out["sparse"] = False
         out["dilate"] = False
         return out
+
+    def samples(self):
+        """Every pair as a ``ps_jax.datasets.Sample`` named by its index (for ``ps_jax.evaluate``)."""
+        from ps_jax.datasets import Sample
+
+        pairs = (self[i] for i in range(len(self)))
+        return [Sample(str(i), d["left"], d["right"], d["disp"], d["valid"]) for i, d in enumerate(pairs)]
