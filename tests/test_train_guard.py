@@ -146,6 +146,7 @@ def finished(tmp_path_factory, env):
     return run
 
 
+@pytest.mark.slow  # train.py subprocesses that compile a training step
 def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
     run = tmp_path / "run"
     p = subprocess.Popen(_cmd(run, steps=50), env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -169,6 +170,7 @@ def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
     assert _rows(run) == []
 
 
+@pytest.mark.slow  # train.py subprocesses that compile a training step
 def test_resume_with_a_changed_config_is_refused(finished, env):
     before = sorted(p.name for p in (finished / "ck").iterdir()), _rows(finished)
     r = subprocess.run(_cmd(finished, "--batch=4", "--crop", "64", "96", "--seed=1", "--lr=1e-3", steps=6),
@@ -190,6 +192,7 @@ def _truncate_state(step_dir):
                 fh.truncate(f.stat().st_size // 2)
 
 
+@pytest.mark.slow  # train.py subprocesses that compile a training step
 def test_corrupt_latest_checkpoint_falls_back_to_the_previous(finished, tmp_path, env):
     run = tmp_path / "run"
     shutil.copytree(finished, run)
@@ -208,6 +211,7 @@ def test_corrupt_latest_checkpoint_falls_back_to_the_previous(finished, tmp_path
     assert _steps(run / "ck") == [2, 4] and (run / "ck" / "4.corrupt").is_dir()
 
 
+@pytest.mark.slow  # train.py subprocesses that compile a training step
 def test_diverged_run_stops_with_the_last_good_checkpoint_intact(finished, tmp_path, env):
     """Resumed with lr=inf every update is non-finite: each is skipped and logged, the
     second in a row stops the run with exit 3 and nothing saved after step 4."""
