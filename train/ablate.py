@@ -104,11 +104,10 @@ def score_row(row: str, weights: Path, a) -> dict:
 def time_rows(rows, size=(512, 768), runs=3) -> list:
     """Seconds per refinement iteration of each row at `size`: the slope between 4 and 12
     iterations of the jitted forward, the median of `runs` timings each."""
-    import statistics
-
     import jax
     import jax.numpy as jnp
 
+    from ps_jax.bench import _time as bench_time
     from ps_jax.bench import random_params
     from ps_jax.config import get_config
     from ps_jax.model import forward
@@ -124,13 +123,7 @@ def time_rows(rows, size=(512, 768), runs=3) -> list:
         sec = {}
         for it in (4, 12):
             fn = jax.jit(lambda p, l, r, it=it: forward(p, cfg, l, r, it)["disp"]).lower(params, left, right).compile()
-            jax.block_until_ready(fn(params, left, right))
-            ts = []
-            for _ in range(runs):
-                t = time.perf_counter()
-                jax.block_until_ready(fn(params, left, right))
-                ts.append(time.perf_counter() - t)
-            sec[it] = statistics.median(ts)
+            sec[it] = bench_time(fn, (params, left, right), runs)
         r = dict(row=row, size=[h, w], s_per_iter=round((sec[12] - sec[4]) / 8, 4), s_4=round(sec[4], 4),
                  s_12=round(sec[12], 4))
         print(json.dumps(r), flush=True)

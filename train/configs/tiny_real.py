@@ -8,31 +8,21 @@ about 95 px after it), inside the cost volume's 128. Checkpoints are chosen on t
 held-out synthetic pairs (val/mean_epe), never on a real pair.
 """
 
-from train.configs.base import TrainConfig
+import dataclasses
 
-CONFIG = TrainConfig(
+from train.configs.tiny_synthetic import CONFIG as FIRST
+
+# what differs from the first recipe; everything else (crop, batch, iterations, ...) is kept
+CONFIG = dataclasses.replace(
+    FIRST,
     name="tiny-real",
-    preset="tiny",
     init="ps_jax/weights/ps_jax_tiny_synthetic.safetensors",
-    freeze=(),
-    dtype="float32",
     max_disp=128,
-    data="synthetic",
-    synth_size=(160, 320),
     synth_max_disp=72.0,
-    synth_photos="skimage",
     synth_photo_prob=0.6,
     synth_style="real",
-    crop=(128, 256),
-    batch=4,
-    workers=1,
     lr=2e-4,
     total_steps=4000,
-    pct_start=0.05,
-    train_iters=12,
     val_every=250,
-    val_synthetic=16,
-    val_iters=16,
     ckpt_every=50,
-    keep=2,
 )
