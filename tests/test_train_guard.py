@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import re
 import signal
 import subprocess
 import sys
@@ -53,7 +54,8 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
     loader = make()
     batches = [next(loader) for _ in range(6)]  # 2 epochs of 3 steps: sample 3 comes up twice
     err = capfd.readouterr().err
-    hits = [l for l in err.splitlines() if "skipped sample 3" in l]
+    # the prefetch thread may already have read past step 5: count the consumed steps only
+    hits = [l for l in err.splitlines() if re.match(r"step [0-5] slot \d+: skipped sample 3:", l)]
     assert len(hits) == 2 and all(str(broken.left) in l for l in hits), err
     used = np.concatenate([b["index"] for b in batches])
     assert 3 not in used and 4 in used  # replaced by the next index, which decodes
