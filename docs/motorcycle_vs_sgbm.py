@@ -4,9 +4,13 @@
 
 The pair and its ground truth are the ones scikit-image ships (500x741, +inf where
 unknown), as ``ps-jax demo`` uses them. SGBM is the classic semi-global matcher with
-the usual settings for 3-channel input (P1 = 8*3*b^2, P2 = 32*3*b^2, full 8-path
-mode); its invalid pixels are scored twice: as disparity 0 (every pixel counts,
-like the network's dense output) and left out (its own coverage).
+the usual settings for 3-channel input (P1 = 8*3*b^2, P2 = 32*3*b^2); its invalid
+pixels are scored as disparity 0, left out (its own coverage), and filled from the
+nearest valid pixel to the left, with the band at the left edge that SGBM cannot match
+either 0 or taken from its right (the filled ones score every pixel, like the
+network's dense output). The filled rows are the best over a grid of SGBM's settings
+(mode, block size, disparity range) chosen on this very pair: an upper bound on what it
+gives here, where the network's weights never saw the pair.
 """
 
 from __future__ import annotations
@@ -25,13 +29,40 @@ from ps_jax.examples import load_motorcycle
 from ps_jax.metrics import image_metrics
 
 
-def sgbm(left, right, num_disp=64, block=5):
+SGBM_MODES = {"HH": cv2.STEREO_SGBM_MODE_HH, "3WAY": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+              "SGBM": cv2.STEREO_SGBM_MODE_SGBM}
+SGBM_GRID = [(mode, block, nd) for mode in SGBM_MODES for block in (3, 5, 7, 9) for nd in (64, 96, 128)]
+
+
+def sgbm(left, right, num_disp=64, block=5, mode="HH"):
     """uint8 RGB [H, W, 3] pair -> float32 [H, W] disparity, NaN where SGBM gives none."""
     m = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disp, blockSize=block, P1=8 * 3 * block ** 2,
                               P2=32 * 3 * block ** 2, disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100,
-                              speckleRange=2, mode=cv2.STEREO_SGBM_MODE_HH)
+                              speckleRange=2, mode=SGBM_MODES[mode])
     d = m.compute(cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR)).astype(np.float32) / 16
     return np.where(d < 0, np.nan, d)
+
+
+def fill_left(d, row_start="zero"):
+    """Fill the NaN holes of `[H, W]` from the nearest valid pixel to the left in the row
+    (the background side of an occlusion in a left view). A hole with nothing valid to
+    its left (the band at the left edge that SGBM cannot match) becomes 0 with
+    row_start="zero", or takes the first valid pixel to its right with "right"."""
+    d = np.asarray(d, np.float32)
+    h, w = d.shape
+    ok = np.isfinite(d)
+    x = np.arange(w)[None, :]
+    before = np.maximum.accumulate(np.where(ok, x, -1), axis=1)  # last valid column <= x
+    after = np.minimum.accumulate(np.where(ok, x, w)[:, ::-1], axis=1)[:, ::-1]  # first valid >= x
+    if row_start == "right":
+        idx = np.where(before >= 0, before, after)
+    elif row_start == "zero":
+        idx = np.where(before >= 0, before, w)
+    else:
+        raise ValueError(f"row_start must be 'zero' or 'right', got {row_start!r}")
+    rows = np.arange(h)[:, None]
+    out = np.where(idx < w, d[rows, np.clip(idx, 0, w - 1)], 0.0)
+    return np.where(ok, d, out).astype(np.float32)
 
 
 def score(pred, gt, keep=None):
@@ -55,8 +86,14 @@ def main(argv=None):
     for it in a.iters:
         rows.append((f"ps-jax {model.name}, {it} iterations", *score(np.asarray(model.predict(left, right, it)), gt)))
     d = sgbm(left, right)
-    rows.append(("StereoSGBM, invalid -> 0", *score(np.nan_to_num(d, nan=0.0), gt)))
-    rows.append(("StereoSGBM, its valid pixels only", *score(d, gt, np.isfinite(d))))
+    rows.append(("StereoSGBM (HH, block 5, 64 disparities), invalid -> 0", *score(np.nan_to_num(d, nan=0.0), gt)))
+    rows.append(("StereoSGBM (HH, block 5, 64 disparities), its valid pixels only", *score(d, gt, np.isfinite(d))))
+    for start, how in (("zero", "holes filled from the left, the left band 0"),
+                       ("right", "holes filled from the left, the left band from its right")):
+        grid = {k: score(fill_left(sgbm(left, right, k[2], k[1], k[0]), start), gt) for k in SGBM_GRID}
+        for k in dict.fromkeys([min(grid, key=lambda k: grid[k][0]), min(grid, key=lambda k: grid[k][1])]):
+            rows.append((f"StereoSGBM tuned on this pair ({k[0]}, block {k[1]}, {k[2]} disparities), {how}",
+                         *grid[k]))
     print("| method | EPE (px) | Bad-2 (%) | pixels scored |\n|---|---|---|---|")
     for name, epe, bad, share in rows:
         print(f"| {name} | {epe:.2f} | {bad:.1f} | {100 * share:.0f} % |")
