@@ -18,7 +18,7 @@ __all__ = ["estimate_bytes", "available_bytes", "check_memory", "MemoryLimitErro
 FIXED = 0.6e6
 PER_PIXEL_PER_CHANNEL = 1.73  # per padded pixel and per DPT feature channel
 PER_PIXEL_PER_VOLUME_CELL = 6.58  # per padded pixel and per max_disp * gwc_group / 16
-PER_TOKEN_PAIR_PER_HEAD = 6.54  # per (ViT token)^2 and attention head, both views together
+PER_TOKEN_PAIR_PER_HEAD = 3.27  # per (ViT token)^2 and attention head of one view in a chunk
 
 
 class MemoryLimitError(ValueError):
@@ -33,7 +33,10 @@ def estimate_bytes(cfg: PromptStereoConfig, batch: int, height: int, width: int,
 
         bytes = param_bytes + 28 * P                                   (inputs, output)
               + 0.6e6 + P * (1.73 * features + 6.58 * max_disp * gwc_group / 16)
-              + 6.54 * batch * num_heads * T^2                         (attention)
+              + 3.27 * g * T^2                                         (attention)
+
+    with g the view-heads the ViT's attention core holds at once (`vit.attention_chunk`
+    of the 2 * batch * num_heads view-heads; it runs them a chunk at a time).
 
     Least-squares fit of XLA's temporaries for the tiny preset (features 32, max_disp
     64 / 192, gwc_group 4, 2 heads; 7 cases from 64x128 to 384x768, batch 1 and 2):
@@ -44,7 +47,9 @@ def estimate_bytes(cfg: PromptStereoConfig, batch: int, height: int, width: int,
     p = int(batch) * int(height) * int(width)
     tokens = int(height) * int(width) / 256.0
     per_pixel = PER_PIXEL_PER_CHANNEL * cfg.features + PER_PIXEL_PER_VOLUME_CELL * cfg.max_disp * cfg.gwc_group / 16
-    attention = PER_TOKEN_PAIR_PER_HEAD * int(batch) * cfg.vit.num_heads * tokens ** 2
+    from .vit import attention_chunk
+
+    attention = PER_TOKEN_PAIR_PER_HEAD * attention_chunk(2 * int(batch) * cfg.vit.num_heads) * tokens ** 2
     return int(param_bytes + 28 * p + FIXED + p * per_pixel + attention)
 
 

@@ -30,20 +30,37 @@ def interpolate_pos_embed(pos_embed, grid: int, gh: int, gw: int):
     return jnp.concatenate([cls, patch], axis=1)
 
 
+HEADS_PER_CHUNK = 4  # measured on a 2-core CPU: 4 heads' logits (4 MB at 513 tokens) stay in cache
+
+
+def attention_chunk(n_heads: int) -> int:
+    """Heads per chunk of the attention core: the largest divisor of n_heads <= HEADS_PER_CHUNK."""
+    return max(g for g in range(1, HEADS_PER_CHUNK + 1) if n_heads % g == 0)
+
+
 class Attention(nn.Module):
     num_heads: int
 
     @nn.compact
     def __call__(self, x):
         b, n, c = x.shape
-        hd = c // self.num_heads
-        qkv = Linear(3 * c, name="qkv")(x).reshape(b, n, 3, self.num_heads, hd)
-        q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]  # [B,N,heads,hd]
-        q = q * (hd ** -0.5)  # DINOv2 scales q before q @ k^T
-        # bfloat16: the logits stay float32 into the softmax (no rounding in between)
-        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=ops.accumulation(q))
-        attn = jax.nn.softmax(ops.at_least_f32(logits), axis=-1).astype(x.dtype)
-        out = ops.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, n, c)
+        h = self.num_heads
+        hd = c // h
+        g = attention_chunk(b * h)
+        # [3, B*heads/g, g, N, hd]: the core runs a few heads at a time (a sequential map),
+        # so the [g, N, N] logits and weights stay in cache instead of B*heads*N*N in memory
+        qkv = Linear(3 * c, name="qkv")(x).reshape(b, n, 3, h, hd).transpose(2, 0, 3, 1, 4)
+        qkv = qkv.reshape(3, b * h // g, g, n, hd)
+        q, k, v = qkv[0] * (hd ** -0.5), qkv[1], qkv[2]  # DINOv2 scales q before q @ k^T
+
+        def core(qkv_chunk):
+            q, k, v = qkv_chunk
+            # bfloat16: the logits stay float32 into the softmax (no rounding in between)
+            logits = jnp.einsum("gqd,gkd->gqk", q, k, preferred_element_type=ops.accumulation(q))
+            attn = jax.nn.softmax(ops.at_least_f32(logits), axis=-1).astype(x.dtype)
+            return ops.einsum("gqk,gkd->gqd", attn, v)
+
+        out = jax.lax.map(core, (q, k, v)).reshape(b, h, n, hd).transpose(0, 2, 1, 3).reshape(b, n, c)
         return Linear(c, name="proj")(out)
 
 
