@@ -195,6 +195,61 @@ def bench_hourglass(preset, h, w, runs):
     return out
 
 
+def stage_programs(params, cfg: PromptStereoConfig, h: int, w: int, batch: int = 1):
+    """The fixed part's stages as separate jitted programs with their inputs:
+    {name: (fn, args)} for the ViT (both views), the mono head (left view), the stereo
+    head, the feature transfer, the whole FNet, the whole initial stage (to the fused
+    initial disparity) and the model with 0 iterations (+ hidden-state heads, mask and
+    upsampling). Each later program includes the earlier ones' work."""
+    from .dpt import DPTHead
+    from .features import FeatTransfer
+    from .model import FNet, InitialStage, normalize_image, split_params
+    from .vit import DinoVisionTransformer
+
+    enc, _ = split_params(params)
+    fp = enc["fnet"]
+    rng = np.random.default_rng(0)
+    left = jnp.asarray(rng.uniform(0, 255, (batch, h, w, 3)).astype(np.float32))
+    right = jnp.roll(left, -8, axis=2)
+    vit_in = jnp.concatenate([normalize_image(left)[1], normalize_image(right)[1]], 0).astype(cfg.dtype)
+    vit = DinoVisionTransformer(cfg.vit)
+    head = DPTHead(cfg.features, cfg.out_channels)
+    run_vit = jax.jit(lambda p, x: vit.apply({"params": p}, x)[0])
+    maps = run_vit(fp["pretrained"], vit_in)
+    run_stereo = jax.jit(lambda p, m: head.apply({"params": p}, m, False))
+    paths = run_stereo(fp["stereo_head"], maps)
+    ft = FeatTransfer(cfg.feat_dim)
+    return {
+        "vit": (run_vit, (fp["pretrained"], vit_in)),
+        "mono_head": (jax.jit(lambda p, m: head.apply({"params": p}, [x[:batch] for x in m], True)),
+                      (fp["mono_head"], maps)),
+        "stereo_head": (run_stereo, (fp["stereo_head"], maps)),
+        "feat_transfer": (jax.jit(lambda p, q: ft.apply({"params": p}, q)), (fp["feat_transfer"], paths)),
+        "fnet": (jax.jit(lambda p, x: [FNet(cfg).apply({"params": p}, x, batch)[k]
+                                       for k in ("feats", "mono_ctx", "mono_depth")]), (fp, vit_in)),
+        "initial_stage": (jax.jit(lambda p, l, r: InitialStage(cfg).apply({"params": p}, l, r)["disp0"]),
+                          (enc, left, right)),
+        "iters_0": (jax.jit(lambda p, l, r: forward(p, cfg, l, r, 0)["disp"]), (params, left, right)),
+    }
+
+
+def bench_stages(preset, h, w, dtype, runs, params_cache):
+    """One row per stage of the fixed part: seconds, GFLOP (XLA's cost analysis of the
+    compiled stage) and GFLOP/s."""
+    cfg = get_config(preset).replace(dtype=dtype)
+    if preset not in params_cache:
+        params_cache.clear()
+        params_cache[preset] = random_params(get_config(preset))
+    rows = []
+    for name, (fn, args) in stage_programs(params_cache[preset], cfg, h, w).items():
+        compiled = fn.lower(*args).compile()
+        sec = _time(compiled, args, runs)
+        gflop = _flops(compiled.cost_analysis()) / 1e9
+        rows.append(dict(preset=preset, size=[h, w], dtype=dtype, stage=name, seconds=round(sec, 4),
+                         gflop=round(gflop, 2), gflop_per_s=round(gflop / sec, 1)))
+    return rows
+
+
 def _fit(rows, flops):
     x = np.array([r["iters"] for r in rows], float)
     y = np.array([r["seconds"] for r in rows], float)
@@ -216,6 +271,8 @@ def main(argv=None):
     ap.add_argument("--dtype", nargs="+", default=["float32"])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--hourglass", action="store_true")
+    ap.add_argument("--stages", action="store_true",
+                    help="also time the fixed part stage by stage (ViT, heads, feature transfer, ...)")
     ap.add_argument("--no-flops", action="store_true", help="skip the FLOP accounting")
     ap.add_argument("--no-peak", action="store_true", help="skip the float32 / bfloat16 matmul peak probe")
     args = ap.parse_args(argv)
@@ -233,6 +290,9 @@ def main(argv=None):
             if args.hourglass:
                 print(json.dumps(bench_hourglass(preset, h, w, args.runs)), flush=True)
             for dtype in args.dtype:
+                if args.stages:
+                    for row in bench_stages(preset, h, w, dtype, args.runs, cache):
+                        print(json.dumps(row), flush=True)
                 rows = []
                 for it in args.iters:
                     r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops)

@@ -85,3 +85,19 @@ def test_size_arguments(capsys):
     assert "--size must be multiples of 32" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         bench.main(["--size", "64x128"])
+
+
+def test_stage_programs_nest_and_add_up(tiny):
+    """Each stage program runs, and the costs nest: the FNet costs at least its ViT and
+    heads, the initial stage at least the FNet, the 0-iteration model at least that."""
+    params, cfg = tiny
+    progs = bench.stage_programs(params, cfg, 64, 128)
+    assert list(progs) == ["vit", "mono_head", "stereo_head", "feat_transfer", "fnet", "initial_stage", "iters_0"]
+    # the compiled programs' costs, as the benchmark reports them
+    g = {k: bench._flops(fn.lower(*a).compile().cost_analysis()) / 1e9 for k, (fn, a) in progs.items()}
+    assert all(v > 0 for v in g.values()), g
+    parts = g["vit"] + g["mono_head"] + g["stereo_head"] + g["feat_transfer"]
+    assert g["fnet"] == pytest.approx(parts, rel=0.02)
+    assert g["iters_0"] >= g["initial_stage"] >= g["fnet"]
+    disp = progs["iters_0"][0](*progs["iters_0"][1])
+    assert disp.shape == (1, 64, 128) and bool(jnp.all(jnp.isfinite(disp)))
