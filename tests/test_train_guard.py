@@ -238,3 +238,21 @@ def test_diverged_run_stops_with_the_last_good_checkpoint_intact(finished, tmp_p
     assert meta["config"]["lr"] == 4e-4
     orig, copy = finished / "ck" / "4", run / "ck" / "4"
     assert all((copy / f.relative_to(orig)).read_bytes() == f.read_bytes() for f in orig.rglob("*") if f.is_file())
+
+
+@pytest.mark.slow  # train.py subprocesses that compile a training step
+def test_stop_step_ends_a_sitting_and_the_next_one_finishes_the_same_run(finished, tmp_path, env):
+    """--stop_step=3 saves step 3 and exits 0 without exporting; running again without it
+    resumes there and ends with the losses of the uninterrupted run, bitwise."""
+    run = tmp_path / "run"
+    r = subprocess.run(_cmd(run, "--stop_step=3", f"--export={run}/final.safetensors"), env=env, cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "stopped at step 3 (stop_step 3; the schedule runs to 4): saved" in r.stdout
+    assert _steps(run / "ck") == [2, 3] and not (run / "final.safetensors").exists()
+    r = subprocess.run(_cmd(run, f"--export={run}/final.safetensors"), env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "resumed from" in r.stdout and "at step 3" in r.stdout and "changed config" not in r.stdout
+    assert (run / "final.safetensors").is_file()
+    assert [(x["step"], x["loss"]) for x in _rows(run)] == [(x["step"], x["loss"]) for x in _rows(finished)]

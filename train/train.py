@@ -46,9 +46,9 @@ EX_USAGE = 2  # bad command line, unknown config, refused resume
 EX_DIVERGED = 3  # max_nonfinite_steps non-finite steps in a row
 
 # fields that do not change what the run computes (where it writes, how often, how fast)
-RUN_NEUTRAL = frozenset({"name", "ckpt_dir", "ckpt_every", "keep", "log_dir", "tensorboard", "export", "workers",
-                         "distributed", "num_devices", "fsdp_min_size", "val_every", "val_sets", "val_synthetic",
-                         "val_iters", "best_metric", "max_nonfinite_steps", "allow_config_change"})
+RUN_NEUTRAL = frozenset({"name", "stop_step", "ckpt_dir", "ckpt_every", "keep", "log_dir", "tensorboard", "export",
+                         "workers", "distributed", "num_devices", "fsdp_min_size", "val_every", "val_sets",
+                         "val_synthetic", "val_iters", "best_metric", "max_nonfinite_steps", "allow_config_change"})
 
 
 class RunError(Exception):
@@ -335,9 +335,10 @@ def run(tc):
     loader = build_loader(tc, start)
     metrics = {}
     step = saved = start
+    end = tc.total_steps if tc.stop_step is None else min(int(tc.stop_step), tc.total_steps)
     in_a_row = skipped = 0
     try:
-        while step < tc.total_steps and not stop.stop:
+        while step < end and not stop.stop:
             batch = parallel.shard_batch(next(loader), mesh)
             state, m = step_fn(state, const, batch)
             step += 1
@@ -358,7 +359,7 @@ def run(tc):
             if (tc.val_sets or tc.val_synthetic) and (step % tc.val_every == 0 or step == tc.total_steps):
                 val = validate(tc, _host(merge(state.params, const)), mcfg)
                 logger.log(step, val)
-            if step % tc.ckpt_every == 0 or step == tc.total_steps or stop.stop:
+            if step % tc.ckpt_every == 0 or step in (end, tc.total_steps) or stop.stop:
                 try:
                     ckpt.save(step, state, const, {**meta, "loader": loader.state(), "metrics": metrics}, val)
                 except NonFiniteState as e:
@@ -372,6 +373,11 @@ def run(tc):
     if stop.stop:
         what = f"saved step {step}" if saved == step and step > start else f"nothing to save since step {saved}"
         raise RunError(EX_PREEMPTED, f"signal {stop.signal}: {what}, exiting ({EX_PREEMPTED})")
+    if step < tc.total_steps:
+        print(f"stopped at step {step} (stop_step {tc.stop_step}; the schedule runs to {tc.total_steps}): "
+              f"{'saved' if saved == step else 'nothing new to save'}; run again without stop_step to go on",
+              flush=True)
+        return metrics
     if tc.export and main_host:
         final = _host(merge(state.params, const))
         bad = nonfinite_leaves(final)

@@ -34,6 +34,8 @@ class TrainConfig:
     # optimisation (the original: AdamW 2e-4, wd 0.01, OneCycle pct 0.01, clip 1.0)
     lr: float = 2e-4
     total_steps: int = 200_000
+    # end this sitting after this step (saved, not exported); the schedule still runs to total_steps
+    stop_step: int | None = None
     pct_start: float = 0.01
     weight_decay: float = 0.01
     clip: float = 1.0
