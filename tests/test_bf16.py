@@ -38,9 +38,11 @@ def test_every_bf16_product_accumulates_in_float32(tiny_params):
 
 def test_bf16_disparity_close_to_float32(tiny_params, golden, tiny_forward):
     """Random-weight tiny model, 64x128, 32 iterations (disparities -6.5 .. 25.7 px):
-    bfloat16 with float32 accumulation measured max 1.05 px, mean 0.22 px from float32
-    (with bfloat16-output products: max 1.28, mean 0.24). Random weights make the
-    32 iterations sensitive to rounding: the bounds hold for this fixture."""
+    bfloat16 with float32 accumulation measured from float32, on a CPU with AVX-512 BF16
+    / AMX: max 1.05 px, mean 0.22 px; on an AVX2-only CPU (XLA's bf16 products there are
+    emulated, rounding otherwise): max 1.62 px, p99 1.17 px, mean 0.24 px, with this code
+    and with the code before the chunked attention alike. Random weights make the 32
+    iterations sensitive to rounding: the bounds hold for this fixture on both CPUs."""
     params, cfg = tiny_params
     z = golden("case_64x128_b1")
     left, right = jnp.asarray(nhwc(z["left"])), jnp.asarray(nhwc(z["right"]))
@@ -49,5 +51,6 @@ def test_bf16_disparity_close_to_float32(tiny_params, golden, tiny_forward):
     ref = tiny_forward("case_64x128_b1")["disp"]
     assert disp.dtype == np.float32 and np.all(np.isfinite(disp))
     diff = np.abs(disp - ref)
-    assert diff.mean() < 0.3 and diff.max() < 1.5, (diff.mean(), diff.max())
+    p99 = np.percentile(diff, 99)
+    assert diff.mean() < 0.3 and p99 < 1.25 and diff.max() < 2.0, (diff.mean(), p99, diff.max())
     assert np.abs(ref - z["disp_up_final"][:, 0]).max() < 1e-3  # the float32 reference is the golden
