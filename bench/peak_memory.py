@@ -4,8 +4,10 @@
 ``python bench/peak_memory.py --preset vitl --size 256 512 [--iters 32] [--checkpoint C]``
 
 Without --checkpoint, random weights of the preset are written to a temporary
-`.safetensors` first (in this process, which is not measured). Each case runs in a
-fresh child process, whose peak RSS the kernel reports when it exits (`wait4`): once
+`.safetensors` first, by a child process of its own: the kernel's peak RSS of a child
+includes what it inherited from its parent before `exec`, so this process stays small.
+Each case runs in a fresh child process, whose peak RSS the kernel reports when it
+exits (`wait4`): once
 with an empty compilation cache (the process compiles) and once more with that cache
 filled (a second process at a shape already seen, which loads the executable). One
 JSON line per run.
@@ -20,6 +22,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+WRITE_RANDOM = """
+import sys
+from ps_jax import bench, convert
+from ps_jax.config import get_config
+cfg = get_config(sys.argv[1])
+convert.save_torch(sys.argv[2], bench.random_params(cfg), cfg=cfg)
+"""
 
 CHILD = """
 import sys, numpy as np, ps_jax
@@ -51,15 +61,12 @@ def main(argv=None):
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = a.checkpoint
-        if ckpt is None:
-            sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-            from ps_jax import bench, convert
-            from ps_jax.config import get_config
-
-            cfg = get_config(a.preset)
-            ckpt = str(Path(tmp) / f"random_{a.preset}.safetensors")
-            convert.save_torch(ckpt, bench.random_params(cfg), cfg=cfg)
         env = dict(os.environ, XDG_CACHE_HOME=str(Path(tmp) / "cache"), PS_JAX_COMPILATION_CACHE="1")
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1])]
+                                            + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        if ckpt is None:
+            ckpt = str(Path(tmp) / f"random_{a.preset}.safetensors")
+            subprocess.run([sys.executable, "-c", WRITE_RANDOM, a.preset, ckpt], env=env, check=True)
         for cache in ("empty", "filled"):
             rc, rss, wall = run_child([ckpt, a.preset, a.size[0], a.size[1], a.iters], env)
             print(json.dumps(dict(preset=a.preset, size=a.size, iters=a.iters, compilation_cache=cache,
