@@ -16,9 +16,8 @@ from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
-DEFAULT_WEIGHTS = "ps_jax_tiny_synthetic.safetensors"
-# The default weights were trained with max_disp 64, which clips an 80 px shift to 42 px;
-# 128 covers ordinary photographs at the sizes this small model handles.
+DEFAULT_WEIGHTS = "ps_jax_tiny_real.safetensors"
+# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real.py)
 DEFAULT_WEIGHTS_MAX_DISP = 128
 
 

@@ -36,8 +36,9 @@ def _budget(a) -> dict:
 
 
 def dav2_start(runs: Path) -> Path:
-    """The shared starting point: the ViT and mono head of the package's default weights
-    written as a Depth Anything V2 checkpoint, so that every variant starts as the
+    """The shared starting point: the ViT and mono head of the first default weights
+    (`train/init/`, the package's default weights where that file is absent) written as
+    a Depth Anything V2 checkpoint, so that every variant starts as the
     original training does (DAv2 init; `pru_init` decides whether the PRU copies the
     mono head's refinement blocks) and no variant pays a compiled random init."""
     from safetensors.numpy import save_file
@@ -45,7 +46,8 @@ def dav2_start(runs: Path) -> Path:
 
     out = runs / "dav2_from_default.safetensors"
     if not out.is_file():
-        state = convert.read_state_dict(api._default_weights())
+        first = Path(__file__).resolve().parent / "init" / "ps_jax_tiny_synthetic.safetensors"
+        state = convert.read_state_dict(first if first.is_file() else api._default_weights())
         dav2 = {("depth_head." + k[len("fnet.mono_head."):]) if k.startswith("fnet.mono_head.") else k[len("fnet."):]: v
                 for k, v in state.items() if k.startswith(("fnet.pretrained.", "fnet.mono_head."))}
         runs.mkdir(parents=True, exist_ok=True)

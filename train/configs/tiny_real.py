@@ -6,6 +6,12 @@ The "real" scene style adds curved surfaces, thin bars, defocus blur and per-vie
 colour balance and noise; disparities reach 72 px before the augmentor's scaling (up to
 about 95 px after it), inside the cost volume's 128. Checkpoints are chosen on the
 held-out synthetic pairs (val/mean_epe), never on a real pair.
+
+The shipped default weights (ps_jax/weights/ps_jax_tiny_real.safetensors) are this run
+stopped after step 1,752 of the 4,000-step schedule and continued on a 3,000-step one:
+
+    python train/train.py --config tiny-real --stop_step=1752
+    python train/train.py --config tiny-real --total_steps=3000 --allow_config_change True
 """
 
 import dataclasses
@@ -16,7 +22,7 @@ from train.configs.tiny_synthetic import CONFIG as FIRST
 CONFIG = dataclasses.replace(
     FIRST,
     name="tiny-real",
-    init="ps_jax/weights/ps_jax_tiny_synthetic.safetensors",
+    init="train/init/ps_jax_tiny_synthetic.safetensors",
     max_disp=128,
     synth_max_disp=72.0,
     synth_photo_prob=0.6,
