@@ -7,10 +7,9 @@ Without --checkpoint, random weights of the preset are written to a temporary
 `.safetensors` first, by a child process of its own: the kernel's peak RSS of a child
 includes what it inherited from its parent before `exec`, so this process stays small.
 Each case runs in a fresh child process, whose peak RSS the kernel reports when it
-exits (`wait4`): once
-with an empty compilation cache (the process compiles) and once more with that cache
-filled (a second process at a shape already seen, which loads the executable). One
-JSON line per run.
+exits (`wait4`): once with an empty compilation cache (the process compiles) and once
+more with that cache filled (a second process at a shape already seen, which loads the
+executable). One JSON line per run.
 """
 from __future__ import annotations
 
@@ -48,8 +47,7 @@ def run_child(args, env):
     t = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", CHILD] + [str(a) for a in args], env=env)
     _, status, usage = os.wait4(p.pid, 0)
-    p.returncode = os.waitstatus_to_exitcode(status)
-    return p.returncode, usage.ru_maxrss / 1024.0, time.perf_counter() - t
+    return os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024.0, time.perf_counter() - t
 
 
 def main(argv=None):

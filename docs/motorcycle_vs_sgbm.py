@@ -88,9 +88,10 @@ def main(argv=None):
     d = sgbm(left, right)
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), invalid -> 0", *score(np.nan_to_num(d, nan=0.0), gt)))
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), its valid pixels only", *score(d, gt, np.isfinite(d))))
+    runs = {k: sgbm(left, right, k[2], k[1], k[0]) for k in SGBM_GRID}  # each setting once, filled both ways
     for start, how in (("zero", "holes filled from the left, the left band 0"),
                        ("right", "holes filled from the left, the left band from its right")):
-        grid = {k: score(fill_left(sgbm(left, right, k[2], k[1], k[0]), start), gt) for k in SGBM_GRID}
+        grid = {k: score(fill_left(d, start), gt) for k, d in runs.items()}
         for k in dict.fromkeys([min(grid, key=lambda k: grid[k][0]), min(grid, key=lambda k: grid[k][1])]):
             rows.append((f"StereoSGBM tuned on this pair ({k[0]}, block {k[1]}, {k[2]} disparities), {how}",
                          *grid[k]))

@@ -95,12 +95,17 @@ def matmul_peak(dtype: str = "float32", n: int = 2048, runs: int = 5) -> float:
     return 2 * n ** 3 / _time(fn, (a, b), runs) / 1e9
 
 
-def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None):
-    cfg = get_config(preset).replace(dtype=dtype)
+def _cached_params(preset, params_cache):
+    """Random weights of `preset`, drawn once (the cache holds one preset at a time)."""
     if preset not in params_cache:
         params_cache.clear()
         params_cache[preset] = random_params(get_config(preset))
-    params = params_cache[preset]
+    return params_cache[preset]
+
+
+def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None):
+    cfg = get_config(preset).replace(dtype=dtype)
+    params = _cached_params(preset, params_cache)
     if flops_cache is not None and (preset, h, w, dtype) not in flops_cache:
         flops_cache[(preset, h, w, dtype)] = flop_accounting(params, cfg, h, w)
     rng = np.random.default_rng(0)
@@ -237,11 +242,8 @@ def bench_stages(preset, h, w, dtype, runs, params_cache):
     """One row per stage of the fixed part: seconds, GFLOP (XLA's cost analysis of the
     compiled stage) and GFLOP/s."""
     cfg = get_config(preset).replace(dtype=dtype)
-    if preset not in params_cache:
-        params_cache.clear()
-        params_cache[preset] = random_params(get_config(preset))
     rows = []
-    for name, (fn, args) in stage_programs(params_cache[preset], cfg, h, w).items():
+    for name, (fn, args) in stage_programs(_cached_params(preset, params_cache), cfg, h, w).items():
         compiled = fn.lower(*args).compile()
         sec = _time(compiled, args, runs)
         gflop = _flops(compiled.cost_analysis()) / 1e9

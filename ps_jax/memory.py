@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 
 from .config import PromptStereoConfig
+from .vit import attention_chunk
 
 __all__ = ["estimate_bytes", "available_bytes", "check_memory", "MemoryLimitError", "format_bytes"]
 
@@ -47,8 +48,6 @@ def estimate_bytes(cfg: PromptStereoConfig, batch: int, height: int, width: int,
     p = int(batch) * int(height) * int(width)
     tokens = int(height) * int(width) / 256.0
     per_pixel = PER_PIXEL_PER_CHANNEL * cfg.features + PER_PIXEL_PER_VOLUME_CELL * cfg.max_disp * cfg.gwc_group / 16
-    from .vit import attention_chunk
-
     attention = PER_TOKEN_PAIR_PER_HEAD * attention_chunk(2 * int(batch) * cfg.vit.num_heads) * tokens ** 2
     return int(param_bytes + 28 * p + FIXED + p * per_pixel + attention)
 

@@ -46,7 +46,9 @@ def dav2_start(runs: Path) -> Path:
 
     out = runs / "dav2_from_default.safetensors"
     if not out.is_file():
-        first = Path(__file__).resolve().parent / "init" / "ps_jax_tiny_synthetic.safetensors"
+        from train.configs.tiny_real import CONFIG as TINY_REAL
+
+        first = Path(__file__).resolve().parents[1] / TINY_REAL.init  # the first default weights
         state = convert.read_state_dict(first if first.is_file() else api._default_weights())
         dav2 = {("depth_head." + k[len("fnet.mono_head."):]) if k.startswith("fnet.mono_head.") else k[len("fnet."):]: v
                 for k, v in state.items() if k.startswith(("fnet.pretrained.", "fnet.mono_head."))}

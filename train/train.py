@@ -359,7 +359,7 @@ def run(tc):
             if (tc.val_sets or tc.val_synthetic) and (step % tc.val_every == 0 or step == tc.total_steps):
                 val = validate(tc, _host(merge(state.params, const)), mcfg)
                 logger.log(step, val)
-            if step % tc.ckpt_every == 0 or step in (end, tc.total_steps) or stop.stop:
+            if step % tc.ckpt_every == 0 or step == end or stop.stop:
                 try:
                     ckpt.save(step, state, const, {**meta, "loader": loader.state(), "metrics": metrics}, val)
                 except NonFiniteState as e:
