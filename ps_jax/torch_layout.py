@@ -14,7 +14,7 @@ import functools
 import re
 from typing import Dict, Mapping, Tuple
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 from flax import traverse_util
 
@@ -134,8 +134,10 @@ def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) ->
             want = _to_torch(key, np.empty(ref[path].shape, np.float32)).shape
             bad.append(f"{key}: checkpoint {_shape(np.shape(w))}, model expects {_shape(want)}")
             continue
-        # straight into a device array: the numpy copy (or file read) is dropped at once
-        out[path] = jnp.asarray(arr)
+        # straight into a device array, the numpy copy dropped at once; made contiguous in
+        # numpy first: jnp.asarray of a transposed view compiles a transpose per shape
+        # (about 0.5 MB of resident executable each, 100 MB for the small preset)
+        out[path] = jax.device_put(np.ascontiguousarray(arr))
     if missing or unexpected or bad:
         lines = []
         if missing:
