@@ -7,8 +7,9 @@ colour balance and noise; disparities reach 72 px before the augmentor's scaling
 about 95 px after it), inside the cost volume's 128. Checkpoints are chosen on the
 held-out synthetic pairs (val/mean_epe), never on a real pair.
 
-The shipped default weights (ps_jax/weights/ps_jax_tiny_real.safetensors) are this run
-stopped after step 1,752 of the 4,000-step schedule and continued on a 3,000-step one:
+Its weights (train/init/ps_jax_tiny_real.safetensors, the default weights until
+tiny-real-large continued them) are this run stopped after step 1,752 of the
+4,000-step schedule and continued on a 3,000-step one:
 
     python train/train.py --config tiny-real --stop_step=1752
     python train/train.py --config tiny-real --total_steps=3000 --allow_config_change True
