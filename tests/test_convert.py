@@ -40,7 +40,6 @@ def test_tiny_round_trip_bit_exact(tiny_dir, tmp_path):
     assert all(np.array_equal(again[k], state[k]) for k in state)
 
 
-
 def test_loading_compiles_nothing(tiny_dir):
     """Each tensor goes to the device as is: a jitted transpose per kernel shape (what
     jnp.asarray does with a transposed view) costs resident executable memory per shape."""
@@ -49,16 +48,21 @@ def test_loading_compiles_nothing(tiny_dir):
     state = cv.read_state_dict(tiny_dir / "promptstereo_tiny.safetensors")
     cfg = cv.infer_config(state)
     ck.transposed_conv_keys()  # traced once, shapes only
-    seen, active = [], [True]
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, _d, **_kw: seen.append(name) if active[0] and "backend_compile" in name else None)
+    seen = []
+
+    def listener(name, _d, **_kw):
+        if "backend_compile" in name:
+            seen.append(name)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
     try:
         params = cv.params_from_state_dict(state, cfg)
     finally:
-        active[0] = False
+        jax.monitoring.unregister_event_duration_listener(listener)
     leaves = jax.tree_util.tree_leaves(params)
     assert len(leaves) == 486 and all(isinstance(x, jax.Array) for x in leaves)
     assert seen == [], f"{len(seen)} compiles while loading 486 tensors"
+
 
 def test_torch_loads_the_export(tiny_dir, tmp_path):
     torch = pytest.importorskip("torch")

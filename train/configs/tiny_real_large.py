@@ -27,5 +27,5 @@ CONFIG = dataclasses.replace(
     pct_start=0.05,
     total_steps=520,
     val_every=130,
-    ckpt_every=50,
+    ckpt_every=65,  # every validated step (130, 260, ...) has a checkpoint to export
 )
