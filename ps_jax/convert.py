@@ -20,7 +20,7 @@ from flax import traverse_util
 
 from . import torch_layout as ck
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
-from .model import init_params
+from .model import init_params, param_shapes
 
 _HEADS = {v.embed_dim: v.num_heads for v in VIT_PRESETS.values()}
 _LAYERS = {v.depth: v.layers for v in VIT_PRESETS.values()}
@@ -273,7 +273,7 @@ def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optiona
 def reference_shapes(cfg: PromptStereoConfig):
     """The param tree of `cfg` as ShapeDtypeStructs (no compute; traced once per
     config: callers only read it)."""
-    return jax.eval_shape(lambda: init_params(cfg, jax.random.PRNGKey(0)))
+    return param_shapes(cfg)
 
 
 def torch_shapes(cfg: PromptStereoConfig) -> Dict[str, Tuple[int, ...]]:
@@ -313,17 +313,14 @@ def torch_default_init(shapes: Mapping[str, Tuple[int, ...]], keys=None, seed: i
 
 
 def fresh_state_dict(cfg: PromptStereoConfig, keys, seed: int = 0) -> Dict[str, np.ndarray]:
-    """Freshly initialised tensors (torch layout) for `keys` of `cfg`'s state_dict.
-
-    In numpy where every key is a conv / linear / norm tensor (well under a second);
-    else through Flax's init, which takes minutes on a CPU: eager, it dispatches every
-    op of a forward pass one by one; jitted, XLA:CPU compiles ~400 RNG kernels
-    (measured slower still: 428 s against 154 s eager for the tiny preset)."""
+    """Freshly initialised tensors (torch layout) for `keys` of `cfg`'s state_dict:
+    PyTorch's defaults by key where every key is a conv / linear / norm tensor, else
+    the whole `init_params` (both drawn in numpy, no compile)."""
     shapes = torch_shapes(cfg)
     try:
         out = torch_default_init(shapes, keys, seed)
     except KeyError:
-        full = ck.params_to_state_dict(init_params(cfg, jax.random.PRNGKey(seed)))
+        full = ck.params_to_state_dict(init_params(cfg, seed))
         return {k: full[k] for k in keys}
     if cfg.prompt_block == "zero_init":  # the prompt blocks' 1x1 output starts at zero
         zero = re.compile(r"^update_block\.stereo_pru\.0\.resConfUnit(Structure|Motion)\.1\.")

@@ -14,17 +14,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from . import init as initializers
 from . import ops
-
-
-def torch_uniform(fan_in: int):
-    """PyTorch's default Conv/Linear init: U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
-    bound = 1.0 / math.sqrt(max(fan_in, 1))
-
-    def init(key, shape, dtype=jnp.float32):
-        return jax.random.uniform(key, shape, dtype, -bound, bound)
-
-    return init
+from .init import torch_uniform
 
 
 def _tuple(v, n):
@@ -47,7 +39,7 @@ class Conv(nn.Module):
         k = _tuple(self.kernel_size, self.ndim)
         cin = x.shape[-1]
         fan_in = cin * math.prod(k)
-        init = nn.initializers.zeros if self.zero_init else torch_uniform(fan_in)
+        init = initializers.zeros if self.zero_init else torch_uniform(fan_in)
         kernel = self.param("kernel", init, k + (cin, self.features))
         if self.ndim == 3:
             y = ops.conv3d(x, kernel, self.stride, self.padding)
@@ -135,8 +127,8 @@ class LayerNorm(nn.Module):
     @nn.compact
     def __call__(self, x):
         c = x.shape[-1]
-        scale = self.param("scale", nn.initializers.ones, (c,))
-        bias = self.param("bias", nn.initializers.zeros, (c,))
+        scale = self.param("scale", initializers.ones, (c,))
+        bias = self.param("bias", initializers.zeros, (c,))
         xf = ops.at_least_f32(x)
         mean = jnp.mean(xf, -1, keepdims=True)
         var = jnp.mean(jnp.square(xf - mean), -1, keepdims=True)

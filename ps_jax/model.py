@@ -8,6 +8,7 @@ the recurrent unit. The refinement is `recurrent.refine` over the unit that
 """
 from __future__ import annotations
 
+import functools
 from typing import Any, Dict, Optional
 
 import flax.linen as nn
@@ -20,6 +21,7 @@ from .cost_volume import build_cost_volume
 from .dpt import DPTHead
 from .features import FeatTransfer, conv_head, spx_branch, stem
 from .fusion import affine_invariant_fusion, fmap_sampler
+from .init import draw, host_init, seed_words, trace_init
 from .recurrent import UnitInputs, build_recurrent_unit, first_step_internals, refine
 from .upsample import context_upsample, convex_upsample
 from .vit import DinoVisionTransformer, interpolate_pos_embed
@@ -138,25 +140,55 @@ def _zeros_like(shapes):
     return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
 
+def flax_init(cfg: PromptStereoConfig, height: int = 64, width: int = 128):
+    """-> `rng -> the whole param tree` by Flax's init, to trace (`init.trace_init`)."""
+    def init(key):
+        k1, k2 = jax.random.split(key)
+        img = jnp.zeros((1, height, width, 3), jnp.float32)
+        params = dict(InitialStage(cfg).init(k1, img, img, True)["params"])
+        params[UNIT] = _unit_flax_init(cfg, height, width)(k2)
+        return params
+
+    return init
+
+
+def _unit_flax_init(cfg: PromptStereoConfig, height: int, width: int):
+    """rng -> the recurrent unit's param tree; its inputs' shapes come from
+    `jax.eval_shape` of the initial stage (nothing of the stage is computed)."""
+    def init(key):
+        img = jax.ShapeDtypeStruct((1, height, width, 3), jnp.float32)
+        stage = InitialStage(cfg)
+        e = jax.eval_shape(lambda k, a, b: stage.init_with_output(k, a, b)[0], jax.random.PRNGKey(0), img, img)
+        corr = jax.eval_shape(lambda v, d: v.lookup(d), e["volume"], e["disp0"])
+        unit = build_recurrent_unit(cfg)
+        return unit.init(key, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))["params"]
+
+    return init
+
+
+@functools.lru_cache(maxsize=16)
+def _traced_init(cfg: PromptStereoConfig, height: int, width: int):
+    return trace_init(flax_init(cfg, height, width))  # (shapes, specs): one trace per config
+
+
+def param_shapes(cfg: PromptStereoConfig, height: int = 64, width: int = 128):
+    """The param tree of `cfg` as ShapeDtypeStructs (traced, nothing computed)."""
+    return _traced_init(cfg, height, width)[0]
+
+
 def init_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128) -> Dict[str, Any]:
-    """Fresh parameters with PyTorch's default initialisation (plain nested dict). The
-    unit's init inputs take their shapes from `jax.eval_shape` of the initial stage."""
-    k1, k2 = jax.random.split(key)
-    img = jnp.zeros((1, height, width, 3), jnp.float32)
-    params = dict(InitialStage(cfg).init(k1, img, img, True)["params"])
-    params[UNIT] = init_unit_params(cfg, k2, height, width)
-    return params
+    """Fresh parameters with PyTorch's default initialisation (plain nested dict of
+    float32 arrays), drawn on the host (`ps_jax.init`: a trace, nothing compiled).
+
+    key: an int seed or a concrete PRNG key (not a traced one: call it outside jit).
+    """
+    seed_words(key)  # a traced key fails before the trace
+    return draw(*_traced_init(cfg, height, width), key)
 
 
 def init_unit_params(cfg: PromptStereoConfig, key, height: int = 64, width: int = 128):
-    """The recurrent unit's fresh parameters alone; its inputs' shapes come from
-    `jax.eval_shape` of the initial stage (nothing of the stage is computed)."""
-    img = jax.ShapeDtypeStruct((1, height, width, 3), jnp.float32)
-    stage = InitialStage(cfg)
-    e = jax.eval_shape(lambda k, a, b: stage.init_with_output(k, a, b)[0], jax.random.PRNGKey(0), img, img)
-    corr = jax.eval_shape(lambda v, d: v.lookup(d), e["volume"], e["disp0"])
-    unit = build_recurrent_unit(cfg)
-    return unit.init(key, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))["params"]
+    """The recurrent unit's fresh parameters alone (drawn as `init_params` draws)."""
+    return host_init(_unit_flax_init(cfg, height, width), key)
 
 
 def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool = False,

@@ -62,16 +62,15 @@ def transposed_conv_keys() -> frozenset:
     """torch keys of the kernels that belong to a transposed convolution (torch layout
     ``[in, out, k...]`` instead of ``[out, in, k...]``).
 
-    Read off the model definition: the model's init is traced (shapes only) and every
+    Read off the model definition: the model's Flax init is traced (shapes only) and every
     ``layers.ConvTranspose`` module records its path. Only the widths differ between
     presets, so the tiny preset stands for all of them.
     """
     import flax.linen as nn
-    import jax
 
     from .config import get_config
     from .layers import ConvTranspose
-    from .model import init_params
+    from .model import flax_init
     from .recurrent import RecurrentUnit
 
     found = set()
@@ -82,12 +81,12 @@ def transposed_conv_keys() -> frozenset:
             root = m
             while root.parent is not None and isinstance(root.parent, nn.Module):
                 root = root.parent
-            # init_params nests the update block's params under "update_block"
+            # the model's tree nests the update block's params under "update_block"
             found.add((("update_block",) if isinstance(root, RecurrentUnit) else ()) + tuple(m.path))
         return next_fun(*args, **kwargs)
 
     with nn.intercept_methods(record):
-        jax.eval_shape(lambda k: init_params(get_config("tiny"), k), jax.random.PRNGKey(0))
+        jax.eval_shape(flax_init(get_config("tiny")), jax.random.PRNGKey(0))  # afresh: the modules must run
     return frozenset(path_to_torch_key(p + ("kernel",)) for p in found)
 
 

@@ -5,6 +5,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from . import init as initializers
 from . import ops
 from .config import ViTConfig
 from .layers import Conv, LayerNorm, Linear
@@ -67,7 +68,7 @@ class Attention(nn.Module):
 class LayerScale(nn.Module):
     @nn.compact
     def __call__(self, x):
-        gamma = self.param("gamma", nn.initializers.ones, (x.shape[-1],))
+        gamma = self.param("gamma", initializers.ones, (x.shape[-1],))
         return x * gamma.astype(x.dtype)
 
 
@@ -109,9 +110,9 @@ class DinoVisionTransformer(nn.Module):
         if h % p or w % p:
             raise ValueError(f"ViT input {h}x{w} is not a multiple of the patch size {p}")
         gh, gw = h // p, w // p
-        cls_token = self.param("cls_token", nn.initializers.normal(1e-6), (1, 1, c))
-        pos_embed = self.param("pos_embed", nn.initializers.truncated_normal(0.02), (1, 1 + g * g, c))
-        self.param("mask_token", nn.initializers.zeros, (1, c))  # unused, kept for checkpoints
+        cls_token = self.param("cls_token", initializers.normal(1e-6), (1, 1, c))
+        pos_embed = self.param("pos_embed", initializers.truncated_normal(0.02), (1, 1 + g * g, c))
+        self.param("mask_token", initializers.zeros, (1, c))  # unused, kept for checkpoints
         tok = PatchEmbed(c, p, name="patch_embed")(x).reshape(b, gh * gw, c)
         tok = jnp.concatenate([jnp.broadcast_to(cls_token.astype(tok.dtype), (b, 1, c)), tok], 1)
         tok = tok + interpolate_pos_embed(pos_embed, g, gh, gw).astype(tok.dtype)

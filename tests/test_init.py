@@ -58,3 +58,135 @@ def test_torch_shapes_match_reference_tree():
     ref = traverse_util.flatten_dict(cv.reference_shapes(cfg))
     assert len(shapes) == len(ref) == 486
     assert shapes["classifier.weight"] == (1, 4, 3, 3, 3)
+
+
+# ---------------------------------------------------------------------------
+# init_params: the Flax init traced once, every tensor drawn in numpy
+
+
+def _compiles(fn):
+    import jax
+
+    n = []
+    listener = lambda event, duration, **kw: n.append(event) if event == "/jax/core/compile/backend_compile_duration" else None
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        out = fn()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    return out, len(n)
+
+
+@pytest.fixture(scope="module")
+def tiny_init():
+    import jax
+    from ps_jax.model import init_params
+
+    params, n = _compiles(lambda: init_params(get_config("tiny"), jax.random.PRNGKey(5)))
+    return params, n
+
+
+def test_init_params_compiles_nothing_and_matches_the_shapes(tiny_init):
+    import jax
+
+    params, compiles = tiny_init
+    assert compiles == 0  # a jitted Flax init compiled ~1,000 RNG kernels: 150 s on 2 cores
+    ref = traverse_util.flatten_dict(cv.reference_shapes(get_config("tiny")))
+    flat = traverse_util.flatten_dict(params)
+    assert set(flat) == set(ref) and len(flat) == 486
+    for k, x in flat.items():
+        assert isinstance(x, jax.Array) and x.shape == ref[k].shape and x.dtype == np.float32, k
+
+
+def test_init_params_follow_each_layers_declared_distribution(tiny_init):
+    """PyTorch's defaults by torch key (U(+-1/sqrt(fan_in)), fan_in = weight.shape[1] *
+    kernel size; norms 1 / 0), DINOv2's tokens, LayerScale 1."""
+    state = ck.params_to_state_dict(tiny_init[0])
+    special = {}
+    for key, x in state.items():
+        x = np.asarray(x, np.float64)
+        name = key.rsplit(".", 1)[-1]
+        if key.endswith(("pos_embed", "cls_token", "mask_token")) or name == "gamma":
+            special[key] = x
+            continue
+        weight = key[:-len("bias")] + "weight" if key.endswith("bias") else key
+        if ck._LN.search(weight) and x.ndim == 1:
+            np.testing.assert_array_equal(x, 1.0 if key == weight else 0.0, err_msg=key)
+            continue
+        bound = 1 / np.sqrt(np.prod(state[weight].shape[1:]))
+        assert np.abs(x).max() <= np.float32(bound), key  # the bound as float32 holds it
+        if x.size >= 64:  # 64 uniform draws all in the inner half: p = 2^-64
+            assert np.abs(x).max() > 0.5 * bound, key
+        if x.size >= 4096:
+            assert abs(x.std() - bound / np.sqrt(3)) < 0.05 * bound / np.sqrt(3), key
+    pos = special.pop("fnet.pretrained.pos_embed")
+    assert abs(pos.std() - 0.02) < 0.002 and np.abs(pos).max() <= 2 * 0.02 / 0.87962566103423978 + 1e-7
+    cls = special.pop("fnet.pretrained.cls_token")
+    assert 0 < np.abs(cls).max() < 1e-5
+    np.testing.assert_array_equal(special.pop("fnet.pretrained.mask_token"), 0)
+    assert special and all(np.all(x == 1) for x in special.values())  # every LayerScale gamma
+
+
+def test_init_params_seeds_and_streams(tiny_init):
+    import jax
+    from ps_jax.model import init_params
+
+    cfg = get_config("tiny")
+    again = init_params(cfg, 5)  # an int seed s draws what PRNGKey(s) draws
+    other = init_params(cfg, 6)
+    a, b, c = (traverse_util.flatten_dict(t) for t in (tiny_init[0], again, other))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    moved = [k for k in a if not np.array_equal(a[k], c[k])]
+    constant = [k for k, x in a.items() if np.all(np.asarray(x) == 0) or np.all(np.asarray(x) == 1)]
+    assert set(moved) == set(a) - set(constant) and len(constant) > 50  # norms, gammas, mask_token stay
+    # each tensor has its own stream: tensors of one shape never repeat each other
+    by_shape = {}
+    for k in set(a) - set(constant):
+        by_shape.setdefault(a[k].shape, []).append(k)
+    same = [sorted(ks) for ks in by_shape.values() if len(ks) > 1]
+    assert len(same) > 10
+    for ks in same:
+        assert not np.array_equal(a[ks[0]], a[ks[1]]), ks[:2]
+    with pytest.raises(TypeError, match="outside jax.jit"):
+        jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+
+
+def test_zero_init_variant_starts_its_prompt_blocks_at_zero():
+    from ps_jax.config import get_config as gc
+    from ps_jax.model import init_params
+
+    state = ck.params_to_state_dict(init_params(gc("tiny").replace(prompt_block="zero_init"), 0))
+    zero = [k for k in state if k.startswith("update_block.stereo_pru.0.resConfUnit") and ".1." in k]
+    assert zero and all(not np.any(state[k]) for k in zero)
+    assert np.abs(state["update_block.stereo_pru.0.resConfUnitStructure.0.conv.weight"]).max() > 0
+
+
+def test_host_init_names_a_parameter_it_cannot_draw():
+    import flax.linen as nn
+    import jax
+
+    from ps_jax import init as initializers
+    from ps_jax.layers import Conv
+
+    class Mixed(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            x = Conv(4, 3, padding=1, name="ours")(x)
+            return x * self.param("theirs", nn.initializers.ones, (4,))
+
+    x = np.zeros((1, 8, 8, 3), np.float32)
+    with pytest.raises(TypeError, match="parameter params/theirs was not made by a ps_jax.init initializer"):
+        initializers.host_init(lambda k: Mixed().init(k, x), 0)
+    # the records still work as plain Flax initializers, with the same distributions
+    p = Conv(4, 3, padding=1).init(jax.random.PRNGKey(0), x)["params"]
+    drawn = initializers.host_init(lambda k: Conv(4, 3, padding=1).init(k, x), 0)["params"]
+    bound = 1 / np.sqrt(27)
+    for t in (p, drawn):
+        assert t["kernel"].shape == (3, 3, 3, 4) and np.abs(np.asarray(t["kernel"])).max() <= bound
+    rng = np.random.default_rng(0)
+    for rec, std in ((initializers.truncated_normal(0.02), 0.02), (initializers.normal(0.5), 0.5)):
+        host, dev = rec.sample(rng, (200_000,)), np.asarray(rec(jax.random.PRNGKey(1), (200_000,)))
+        for v in (host, dev):
+            assert abs(v.std() - std) < 0.01 * std
+        if rec.kind == "truncated_normal":
+            assert np.abs(host).max() <= 2 * std / 0.87962566103423978 + 1e-9

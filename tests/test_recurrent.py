@@ -10,7 +10,7 @@ import pytest
 from flax import traverse_util
 
 from ps_jax.config import PRESETS, ViTConfig
-from ps_jax.model import forward, init_params
+from ps_jax.model import forward, param_shapes
 
 VARIANTS = ["tiny", "tiny-convgru", "tiny-pru-noprompt", "tiny-pru-motion", "tiny-pru-prompts",
             "tiny-pru-random-init", "tiny-prompt-merged", "tiny-prompt-zero-init"]
@@ -58,7 +58,7 @@ def _fwd(cfg, iters, adaptive=False):
 
 @pytest.fixture(scope="module")
 def shapes():
-    return {n: _flat(jax.eval_shape(lambda n=n: init_params(PRESETS[n], jax.random.PRNGKey(0))))
+    return {n: _flat(param_shapes(PRESETS[n]))
             for n in VARIANTS}
 
 

@@ -10,14 +10,14 @@ them a gradient bug (every op is plain JAX; no custom derivative rules):
   also moves the ViT features (the stereo head's input), the mono depth and the mono
   feature. The pixel checks hold that branch at the unperturbed pair
   (`forward(..., backbone_images=...)`); `test_detached_branch_share` measures what it
-  leaves out. It is the whole 18 % of pixel (0,20,40,0): autodiff 9.503e-3, central
-  difference 8.032e-3, the branch's share -1.471e-3.
+  leaves out. It is the whole 13 % of pixel (0,20,40,0): autodiff 2.558e-2, central
+  difference 2.260e-2, the branch's share -2.977e-3.
 * The loss is piecewise smooth (ReLU sides, the lookup's and the warps' linear taps,
   the medians' sort order, |norm_depth - norm_disp|), with so many switches that a
-  1e-6 interval often contains one: the classifier weight below switches one in
-  (0, 1e-6) during the last iteration, and its central difference is 1.7e-4 off
-  autodiff, which equals the one-sided difference from the other side (the hourglass
-  weight's, a switch inside the hourglass in (-1e-6, 0): 4.2e-3 off). The checks
+  1e-6 interval often contains one: of the first 150 weights of the hourglass's stem
+  convolution, 49 move a leaky-ReLU input of the hourglass across zero within +-1e-6,
+  and the plain central difference of the one below is 1.09 off autodiff's 154.09
+  (0.7 %) while a 10x smaller step matches it. The checks
   take the differences of the smooth piece that holds at the evaluation point
   (`smooth_piece.py`: every discrete decision frozen there), which is what autodiff
   differentiates; `test_kink_inside_the_step` documents the switch.
@@ -57,13 +57,14 @@ PROBES = [
     (("classifier", "kernel"), (1, 1, 1, 2, 0)),  # the cost volume, before the soft-argmin
     (("hourglass", "corr_stem", "conv", "kernel"), (1, 1, 1, 2, 0)),  # the 3-D hourglass
 ]
-KINKED = (("classifier", "kernel"), (1, 1, 1, 2, 0))  # a switch in (0, EPS): see the module doc
+KINKED = (("hourglass", "corr_stem", "conv", "kernel"), (0, 0, 2, 1, 2))  # a switch within EPS: see the module doc
 PIXELS = [(0, 20, 40, 0), (0, 33, 90, 2)]  # (b, y, x, channel) of the left image
 # The images' gradient is probed along random-sign directions: a 17x17x3 patch around
 # each pixel above, and the whole left image. A single grey value's derivative is ~1e-2,
 # and the loss's float64 rounding (~1e-14 of ~3e2, from the stem on every value moves)
-# costs up to 8e-7 absolute at this step, ~1e-4 of that: the same single-pixel central
-# difference compiled as two programs measured 9.5050e-3 and 9.5027e-3 (autodiff 9.5033e-3).
+# costs up to 8e-7 absolute at this step, ~1e-4 of that: with an earlier random init the
+# same single-pixel central difference compiled as two programs measured 9.5050e-3 and
+# 9.5027e-3 (autodiff 9.5033e-3).
 # Along these directions the derivatives are 1..3 and the floor is far below RTOL.
 PATCH = 8  # half-width
 
@@ -93,7 +94,7 @@ def x64():
 @pytest.fixture(scope="module")
 def model64(x64):
     cfg = PRESETS["tiny"].replace(vit=ViTConfig(32, 4, 2, layers=(0, 1, 2, 3)), dtype="float64")
-    params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(3))
+    params = init_params(cfg, 3)
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), params)
     rng = np.random.default_rng(0)
     base = rng.uniform(0, 255, (1, 64, 136, 3))
@@ -191,8 +192,8 @@ def test_detached_branch_share(model64):
 
 
 def test_kink_inside_the_step(model64):
-    """The classifier probe's plain central difference straddles a switch: 1.7e-4 off,
-    while a 10x smaller step and the smooth piece both match autodiff."""
+    """The hourglass probe's plain central difference straddles a switch: 1.09 off
+    autodiff's 154.09, while a 10x smaller step and the smooth piece both match it."""
     m = model64
     params, left, g = m["params"], m["left"], m["g"]
     path, idx = KINKED

@@ -11,10 +11,11 @@ import ps_jax
 from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 from ps_jax.config import PRESETS
+from ps_jax.model import param_shapes
 
 
 def _zeros_state(name):
-    shapes = jax.eval_shape(lambda: ps_jax.init_params(PRESETS[name], jax.random.PRNGKey(0)))
+    shapes = param_shapes(PRESETS[name])
     return ck.params_to_state_dict(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, np.float32), shapes))
 
 
@@ -39,7 +40,7 @@ def test_export_carries_its_config(tmp_path):
     cfg = PRESETS["tiny-prompt-zero-init"]
     params = jax.tree_util.tree_map(
         lambda s: np.full(s.shape, 0.01, np.float32),
-        jax.eval_shape(lambda: ps_jax.init_params(cfg, jax.random.PRNGKey(0))))
+        param_shapes(cfg))
     path = tmp_path / "zero_init.safetensors"
     cv.save_torch(path, params, cfg=cfg)
     assert cv.stored_config(path) == cfg

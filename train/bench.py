@@ -50,7 +50,7 @@ def measure(preset, size, batch, iters, remat, stop_disp_grad, dtype="float32", 
     if steps:
         from ps_jax.model import init_params
 
-        params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+        params = init_params(cfg, 0)
         state, const = init_state(params, cfg, sc)
     else:  # shapes only: nothing is allocated or computed
         state, const = jax.eval_shape(lambda p: init_state(p, cfg, sc), reference_shapes(cfg))

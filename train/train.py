@@ -159,8 +159,7 @@ def build_params(tc, mcfg):
     from ps_jax.model import init_params
 
     if tc.init is None:
-        # jitted: the eager Linen init runs the whole forward op by op (minutes on a CPU)
-        return jax.jit(lambda key: init_params(mcfg, key))(jax.random.PRNGKey(tc.seed))
+        return init_params(mcfg, tc.seed)  # drawn on the host: seconds, nothing compiled
     params, cfg, _ = convert.load_params(tc.init, preset=mcfg, max_disp=mcfg.max_disp, seed=tc.seed)
     convert.check_same_weights(cfg, mcfg, tc.init)
     return params
