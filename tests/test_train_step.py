@@ -178,6 +178,27 @@ def test_declared_gradless_match_the_original():
     assert any(p.startswith("fnet/mono_head/") for p in gradless_paths(cfg, True))
 
 
+def test_initial_optimizer_state_is_optax_own():
+    """init_state makes AdamW's state on the host (zeros): bitwise what optax's init
+    gives, leaf for leaf, for the default freeze and for none."""
+    from ps_jax import get_config
+    from ps_jax.model import init_params
+    from train.step import StepConfig, init_state, make_optimizer, partition, trainable_paths
+
+    cfg = get_config("tiny")
+    params = init_params(cfg, 0)
+    for sc in (StepConfig(), StepConfig(freeze=())):
+        state, const = init_state(params, cfg, sc)
+        train, _ = partition(params, trainable_paths(params, cfg, sc))
+        want = make_optimizer(sc).init(train)
+        got_leaves, got_def = jax.tree_util.tree_flatten(state.opt_state)
+        want_leaves, want_def = jax.tree_util.tree_flatten(want)
+        assert got_def == want_def
+        assert all(a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+                   for a, b in zip(got_leaves, want_leaves))
+        assert int(state.step) == 0 and state.step.dtype == np.int32
+
+
 @pytest.mark.slow
 def test_few_steps_reduce_loss(golden):
     from train.data.synthetic import SyntheticStereo
@@ -206,7 +227,7 @@ _MULTI = textwrap.dedent("""
     from train.step import StepConfig, init_state, make_step, merge
     assert jax.device_count() == 8, jax.devices()
     cfg = get_config("tiny")
-    params = jax.jit(lambda k: init_params(cfg, k))(jax.random.PRNGKey(0))
+    params = init_params(cfg, 0)
     ds = SyntheticStereo(64, 64, max_disp=16, seed=5)
     s = [ds[i] for i in range(8)]
     batch = {k: np.stack([np.asarray(x[k], np.float32) for x in s]) for k in ("left", "right", "disp", "valid")}
@@ -273,7 +294,7 @@ def _train_cmd(run_dir, steps):
     run_dir = run_dir.name
     return [sys.executable, str(ROOT / "train" / "train.py"), "--config", "tiny-synthetic",
             f"--total_steps={steps}", "--crop", "64", "128", "--synth_size", "80", "160", "--synth_max_disp=20",
-            "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=2", "--keep=2",
+            "--synth_photos=none", "--batch=2", "--train_iters=2", "--workers=0", "--ckpt_every=4", "--keep=2",
             "--val_synthetic=0", f"--ckpt_dir={run_dir}/ck", f"--log_dir={run_dir}", "--export=none",
             "--tensorboard=false"]
 

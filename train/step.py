@@ -22,6 +22,7 @@ from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import traverse_util
 
@@ -163,9 +164,12 @@ def make_optimizer(sc: StepConfig):
 def init_state(params, cfg, sc: StepConfig, seed=0):
     """Full params -> (TrainState over the trainable leaves, constant leaves dict)."""
     train, const = partition(params, trainable_paths(params, cfg, sc))
-    opt_state = make_optimizer(sc).init(train)
+    # clip + AdamW start from zeros (moments, count): made on the host, not by optax's
+    # eager init, which compiles one small zeros program per leaf shape (checked in tests)
+    opt_state = jax.tree_util.tree_map(lambda s: jax.device_put(np.zeros(s.shape, s.dtype)),
+                                       jax.eval_shape(make_optimizer(sc).init, train))
     rng = jax.random.key_data(jax.random.PRNGKey(seed))
-    return TrainState(jnp.zeros((), jnp.int32), train, opt_state, rng), const
+    return TrainState(jax.device_put(np.zeros((), np.int32)), train, opt_state, rng), const
 
 
 def all_finite(tree):
@@ -175,13 +179,21 @@ def all_finite(tree):
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
+@jax.jit
+def _finite_flags(leaves):
+    """One program over every leaf (not one per leaf shape): [] bool per leaf."""
+    return [jnp.all(jnp.isfinite(x)) if jnp.issubdtype(x.dtype, jnp.inexact) else jnp.bool_(True)
+            for x in leaves]
+
+
 def nonfinite_leaves(tree):
     """Paths ('a/b/kernel') of the float leaves of ``tree`` holding a NaN or inf (host check)."""
-    out = []
-    for kp, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        if jnp.issubdtype(jnp.result_type(x), jnp.inexact) and not bool(jnp.all(jnp.isfinite(x))):
-            out.append("/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in kp))
-    return out
+    pairs = jax.tree_util.tree_flatten_with_path(tree)[0]
+    if not pairs:
+        return []
+    flags = jax.device_get(_finite_flags([x for _, x in pairs]))
+    return ["/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in kp)
+            for (kp, _), ok in zip(pairs, flags) if not bool(ok)]
 
 
 def make_step(cfg, sc: StepConfig):
