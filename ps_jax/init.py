@@ -105,7 +105,8 @@ def seed_words(key) -> list:
     return [int(w) for w in np.asarray(key, np.uint32).ravel()]
 
 
-def _path_name(path) -> str:
+def path_name(path) -> str:
+    """A jax key path -> 'a/b/kernel'."""
     return "/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path)
 
 
@@ -125,10 +126,10 @@ def trace_init(flax_init: Callable[[Any], Any]):
         finally:
             _RECORDING.reset(token)
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-            made = rec.get(id(leaf))
+            name, made = path_name(path), rec.get(id(leaf))
             if made is None or made[0] is not leaf:
-                raise TypeError(f"parameter {_path_name(path)} was not made by a ps_jax.init initializer")
-            specs[_path_name(path)] = made[1]
+                raise TypeError(f"parameter {name} was not made by a ps_jax.init initializer")
+            specs[name] = made[1]
         return tree
 
     return jax.eval_shape(traced, jax.random.PRNGKey(0)), specs
@@ -140,7 +141,7 @@ def draw(shapes, specs: Dict[str, Init], key) -> Any:
     words = seed_words(key)
 
     def one(path, s):
-        name = _path_name(path)
+        name = path_name(path)
         rng = np.random.default_rng(words + [zlib.crc32(name.encode())])
         return jax.device_put(specs[name].sample(rng, s.shape).astype(s.dtype))
 

@@ -3,6 +3,7 @@ or ``$PS_JAX_REFERENCE``), the tiny golden cases, one cached forward per case, t
 ``heavy`` and ``slow`` tiers."""
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 from pathlib import Path
@@ -89,6 +90,22 @@ def _tiny_params():
 def tiny_params():
     require_ref()
     return _tiny_params()
+
+
+@contextlib.contextmanager
+def count_compiles():
+    """Yields a list that collects one entry per XLA backend compile inside the block."""
+    seen = []
+
+    def listener(name, _duration, **_kw):
+        if "backend_compile" in name:
+            seen.append(name)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 def nhwc(x):

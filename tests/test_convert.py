@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from conftest import REF, ROOT, require_ref, subprocess_env
+from conftest import REF, ROOT, count_compiles, require_ref, subprocess_env
 from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 
@@ -48,17 +48,8 @@ def test_loading_compiles_nothing(tiny_dir):
     state = cv.read_state_dict(tiny_dir / "promptstereo_tiny.safetensors")
     cfg = cv.infer_config(state)
     ck.transposed_conv_keys()  # traced once, shapes only
-    seen = []
-
-    def listener(name, _d, **_kw):
-        if "backend_compile" in name:
-            seen.append(name)
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with count_compiles() as seen:
         params = cv.params_from_state_dict(state, cfg)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
     leaves = jax.tree_util.tree_leaves(params)
     assert len(leaves) == 486 and all(isinstance(x, jax.Array) for x in leaves)
     assert seen == [], f"{len(seen)} compiles while loading 486 tensors"

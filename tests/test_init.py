@@ -7,6 +7,7 @@ import numpy as np
 from flax import traverse_util
 import pytest
 
+from conftest import count_compiles
 from ps_jax import torch_layout as ck
 from ps_jax import convert as cv
 from ps_jax.config import get_config
@@ -64,26 +65,14 @@ def test_torch_shapes_match_reference_tree():
 # init_params: the Flax init traced once, every tensor drawn in numpy
 
 
-def _compiles(fn):
-    import jax
-
-    n = []
-    listener = lambda event, duration, **kw: n.append(event) if event == "/jax/core/compile/backend_compile_duration" else None
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        out = fn()
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    return out, len(n)
-
-
 @pytest.fixture(scope="module")
 def tiny_init():
     import jax
     from ps_jax.model import init_params
 
-    params, n = _compiles(lambda: init_params(get_config("tiny"), jax.random.PRNGKey(5)))
-    return params, n
+    with count_compiles() as seen:
+        params = init_params(get_config("tiny"), jax.random.PRNGKey(5))
+    return params, len(seen)
 
 
 def test_init_params_compiles_nothing_and_matches_the_shapes(tiny_init):

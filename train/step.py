@@ -27,6 +27,7 @@ import optax
 from flax import traverse_util
 
 from ps_jax.config import resolve_unroll
+from ps_jax.init import path_name
 from ps_jax.loss import sequence_loss
 from ps_jax.model import forward
 from train.schedule import one_cycle
@@ -192,8 +193,7 @@ def nonfinite_leaves(tree):
     if not pairs:
         return []
     flags = jax.device_get(_finite_flags([x for _, x in pairs]))
-    return ["/".join(str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in kp)
-            for (kp, _), ok in zip(pairs, flags) if not bool(ok)]
+    return [path_name(kp) for (kp, _), ok in zip(pairs, flags) if not bool(ok)]
 
 
 def make_step(cfg, sc: StepConfig):
