@@ -22,6 +22,7 @@ from typing import Any, Callable, Dict, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import errors as flax_errors
 
 _RECORDING: contextvars.ContextVar = contextvars.ContextVar("ps_jax_init_recording", default=None)
 _TRUNC_STD = 0.87962566103423978  # std of N(0, 1) truncated to [-2, 2] (as jax's truncated_normal)
@@ -153,3 +154,20 @@ def host_init(flax_init: Callable[[Any], Any], key) -> Any:
     same tree with float32 jax arrays (`trace_init`, then `draw`)."""
     seed_words(key)  # a traced key fails before the trace
     return draw(*trace_init(flax_init), key)
+
+
+def param(module, name: str, init: Init, shape: Sequence[int]):
+    """`module.param(name, init, shape)` without Flax's shape probe on every apply.
+
+    When the parameter exists, Flax checks its shape by tracing the initializer under
+    `jax.eval_shape`: one jit trace per parameter each time the model is traced (about
+    460 for the tiny preset, most of the seconds a trace took). The shape is declared
+    here, so the check is a comparison, raising Flax's own error.
+    """
+    shape = tuple(int(s) for s in shape)
+    if module.has_variable("params", name):
+        value = module.get_variable("params", name)
+        if tuple(np.shape(value)) != shape:
+            raise flax_errors.ScopeParamShapeError(name, module.scope.path_text, np.shape(value), shape)
+        return value
+    return module.param(name, init, shape)

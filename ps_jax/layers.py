@@ -40,13 +40,13 @@ class Conv(nn.Module):
         cin = x.shape[-1]
         fan_in = cin * math.prod(k)
         init = initializers.zeros if self.zero_init else torch_uniform(fan_in)
-        kernel = self.param("kernel", init, k + (cin, self.features))
+        kernel = initializers.param(self, "kernel", init, k + (cin, self.features))
         if self.ndim == 3:
             y = ops.conv3d(x, kernel, self.stride, self.padding)
         else:
             y = ops.conv2d(x, kernel, self.stride, self.padding)
         if self.use_bias:
-            y = y + self.param("bias", init, (self.features,)).astype(y.dtype)
+            y = y + initializers.param(self, "bias", init, (self.features,)).astype(y.dtype)
         return y
 
 
@@ -66,7 +66,7 @@ class ConvTranspose(nn.Module):
         k = _tuple(self.kernel_size, self.ndim)
         cin = x.shape[-1]
         fan_in = self.features * math.prod(k)  # torch computes it from weight dim 1
-        kernel = self.param("kernel", torch_uniform(fan_in), k + (cin, self.features))
+        kernel = initializers.param(self, "kernel", torch_uniform(fan_in), k + (cin, self.features))
         if self.ndim == 3:
             if (self.kernel_size, self.stride, self.padding, self.output_padding) != (4, 2, 1, 0):
                 raise NotImplementedError("3-D transposed conv is implemented for k4 s2 p1")
@@ -74,7 +74,7 @@ class ConvTranspose(nn.Module):
         else:
             y = ops.conv_transpose2d(x, kernel, self.stride, self.padding, self.output_padding)
         if self.use_bias:
-            y = y + self.param("bias", torch_uniform(fan_in), (self.features,)).astype(y.dtype)
+            y = y + initializers.param(self, "bias", torch_uniform(fan_in), (self.features,)).astype(y.dtype)
         return y
 
 
@@ -116,8 +116,8 @@ class Linear(nn.Module):
     @nn.compact
     def __call__(self, x):
         cin = x.shape[-1]
-        kernel = self.param("kernel", torch_uniform(cin), (cin, self.features))
-        bias = self.param("bias", torch_uniform(cin), (self.features,))
+        kernel = initializers.param(self, "kernel", torch_uniform(cin), (cin, self.features))
+        bias = initializers.param(self, "bias", torch_uniform(cin), (self.features,))
         return ops.einsum("...i,io->...o", x, kernel.astype(x.dtype)) + bias.astype(x.dtype)
 
 
@@ -127,8 +127,8 @@ class LayerNorm(nn.Module):
     @nn.compact
     def __call__(self, x):
         c = x.shape[-1]
-        scale = self.param("scale", initializers.ones, (c,))
-        bias = self.param("bias", initializers.zeros, (c,))
+        scale = initializers.param(self, "scale", initializers.ones, (c,))
+        bias = initializers.param(self, "bias", initializers.zeros, (c,))
         xf = ops.at_least_f32(x)
         mean = jnp.mean(xf, -1, keepdims=True)
         var = jnp.mean(jnp.square(xf - mean), -1, keepdims=True)

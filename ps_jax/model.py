@@ -145,11 +145,21 @@ def flax_init(cfg: PromptStereoConfig, height: int = 64, width: int = 128):
     def init(key):
         k1, k2 = jax.random.split(key)
         img = jnp.zeros((1, height, width, 3), jnp.float32)
-        params = dict(InitialStage(cfg).init(k1, img, img, True)["params"])
-        params[UNIT] = _unit_flax_init(cfg, height, width)(k2)
+        stage_out, variables = InitialStage(cfg).init_with_output(k1, img, img, True)
+        params = dict(variables["params"])
+        params[UNIT] = _init_unit(cfg, stage_out, k2)  # the stage traced once for both
         return params
 
     return init
+
+
+def _init_unit(cfg: PromptStereoConfig, stage_out, key):
+    """The recurrent unit's param tree, its inputs shaped as the initial stage's
+    outputs `stage_out` (arrays or ShapeDtypeStructs; zeros go in)."""
+    corr = jax.eval_shape(lambda v, d: v.lookup(d), stage_out["volume"], stage_out["disp0"])
+    unit = build_recurrent_unit(cfg)
+    return unit.init(key, _zeros_like(stage_out["unit_inputs"]), _zeros_like(stage_out["disp0"]),
+                     _zeros_like(corr))["params"]
 
 
 def _unit_flax_init(cfg: PromptStereoConfig, height: int, width: int):
@@ -159,9 +169,7 @@ def _unit_flax_init(cfg: PromptStereoConfig, height: int, width: int):
         img = jax.ShapeDtypeStruct((1, height, width, 3), jnp.float32)
         stage = InitialStage(cfg)
         e = jax.eval_shape(lambda k, a, b: stage.init_with_output(k, a, b)[0], jax.random.PRNGKey(0), img, img)
-        corr = jax.eval_shape(lambda v, d: v.lookup(d), e["volume"], e["disp0"])
-        unit = build_recurrent_unit(cfg)
-        return unit.init(key, _zeros_like(e["unit_inputs"]), _zeros_like(e["disp0"]), _zeros_like(corr))["params"]
+        return _init_unit(cfg, e, key)
 
     return init
 

@@ -10,7 +10,6 @@ Loading is strict: missing, unexpected and mis-shaped tensors are listed togethe
 """
 from __future__ import annotations
 
-import functools
 import re
 from typing import Dict, Mapping, Tuple
 
@@ -57,37 +56,24 @@ def path_to_torch_key(path: Tuple[str, ...]) -> str:
     return ".".join(out)
 
 
-@functools.lru_cache(maxsize=None)
+# The torch keys of the kernels that belong to a transposed convolution (torch layout
+# `[in, out, k...]` instead of `[out, in, k...]`): every `layers.ConvTranspose` of the
+# model. A table, not a trace of the model at each load (seconds per process);
+# tests/test_convert.py checks it against the ConvTranspose modules that the Flax init
+# of every preset and variant runs.
+TRANSPOSED_CONV_KEYS = frozenset({
+    "fnet.feat_transfer.conv_up_8x.weight", "fnet.feat_transfer.conv_up_16x.weight",
+    "fnet.feat_transfer.conv_up_32x.weight",
+    "fnet.mono_head.resize_layers.0.weight", "fnet.mono_head.resize_layers.1.weight",
+    "fnet.stereo_head.resize_layers.0.weight", "fnet.stereo_head.resize_layers.1.weight",
+    "hourglass.conv1_up.conv.weight", "hourglass.conv2_up.conv.weight", "hourglass.conv3_up.conv.weight",
+    "spx.weight", "spx_2.conv1.conv.weight",
+})
+
+
 def transposed_conv_keys() -> frozenset:
-    """torch keys of the kernels that belong to a transposed convolution (torch layout
-    ``[in, out, k...]`` instead of ``[out, in, k...]``).
-
-    Read off the model definition: the model's Flax init is traced (shapes only) and every
-    ``layers.ConvTranspose`` module records its path. Only the widths differ between
-    presets, so the tiny preset stands for all of them.
-    """
-    import flax.linen as nn
-
-    from .config import get_config
-    from .layers import ConvTranspose
-    from .model import flax_init
-    from .recurrent import RecurrentUnit
-
-    found = set()
-
-    def record(next_fun, args, kwargs, context):
-        m = context.module
-        if isinstance(m, ConvTranspose):
-            root = m
-            while root.parent is not None and isinstance(root.parent, nn.Module):
-                root = root.parent
-            # the model's tree nests the update block's params under "update_block"
-            found.add((("update_block",) if isinstance(root, RecurrentUnit) else ()) + tuple(m.path))
-        return next_fun(*args, **kwargs)
-
-    with nn.intercept_methods(record):
-        jax.eval_shape(flax_init(get_config("tiny")), jax.random.PRNGKey(0))  # afresh: the modules must run
-    return frozenset(path_to_torch_key(p + ("kernel",)) for p in found)
+    """`TRANSPOSED_CONV_KEYS` (a function, so a test can swap the set)."""
+    return TRANSPOSED_CONV_KEYS
 
 
 def _to_flax(key: str, w: np.ndarray) -> np.ndarray:

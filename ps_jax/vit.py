@@ -68,7 +68,7 @@ class Attention(nn.Module):
 class LayerScale(nn.Module):
     @nn.compact
     def __call__(self, x):
-        gamma = self.param("gamma", initializers.ones, (x.shape[-1],))
+        gamma = initializers.param(self, "gamma", initializers.ones, (x.shape[-1],))
         return x * gamma.astype(x.dtype)
 
 
@@ -110,9 +110,9 @@ class DinoVisionTransformer(nn.Module):
         if h % p or w % p:
             raise ValueError(f"ViT input {h}x{w} is not a multiple of the patch size {p}")
         gh, gw = h // p, w // p
-        cls_token = self.param("cls_token", initializers.normal(1e-6), (1, 1, c))
-        pos_embed = self.param("pos_embed", initializers.truncated_normal(0.02), (1, 1 + g * g, c))
-        self.param("mask_token", initializers.zeros, (1, c))  # unused, kept for checkpoints
+        cls_token = initializers.param(self, "cls_token", initializers.normal(1e-6), (1, 1, c))
+        pos_embed = initializers.param(self, "pos_embed", initializers.truncated_normal(0.02), (1, 1 + g * g, c))
+        initializers.param(self, "mask_token", initializers.zeros, (1, c))  # unused, kept for checkpoints
         tok = PatchEmbed(c, p, name="patch_embed")(x).reshape(b, gh * gw, c)
         tok = jnp.concatenate([jnp.broadcast_to(cls_token.astype(tok.dtype), (b, 1, c)), tok], 1)
         tok = tok + interpolate_pos_embed(pos_embed, g, gh, gw).astype(tok.dtype)

@@ -4,12 +4,14 @@ import re
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 from flax import traverse_util
 
 from conftest import REF, ROOT, count_compiles, require_ref, subprocess_env
 from ps_jax import torch_layout as ck
+from ps_jax.config import PRESETS
 from ps_jax import convert as cv
 
 
@@ -43,11 +45,8 @@ def test_tiny_round_trip_bit_exact(tiny_dir, tmp_path):
 def test_loading_compiles_nothing(tiny_dir):
     """Each tensor goes to the device as is: a jitted transpose per kernel shape (what
     jnp.asarray does with a transposed view) costs resident executable memory per shape."""
-    import jax
-
     state = cv.read_state_dict(tiny_dir / "promptstereo_tiny.safetensors")
     cfg = cv.infer_config(state)
-    ck.transposed_conv_keys()  # traced once, shapes only
     with count_compiles() as seen:
         params = cv.params_from_state_dict(state, cfg)
     leaves = jax.tree_util.tree_leaves(params)
@@ -370,18 +369,45 @@ def test_load_refuses_nan_weight_and_changed_bytes(converted, tiny_dir, tmp_path
         cv.load_orbax(converted)
 
 
-def test_transposed_conv_set_is_read_off_the_model():
-    from ps_jax import get_config
-    from ps_jax.layers import ConvTranspose
+def _traced_transposed_conv_keys(cfg):
+    """The torch keys of every layers.ConvTranspose kernel the Flax init of cfg runs."""
+    import flax.linen as nn
 
+    from ps_jax.layers import ConvTranspose
+    from ps_jax.model import flax_init
+    from ps_jax.recurrent import RecurrentUnit
+
+    found = set()
+
+    def record(next_fun, args, kwargs, context):
+        m = context.module
+        if isinstance(m, ConvTranspose):
+            root = m
+            while root.parent is not None and isinstance(root.parent, nn.Module):
+                root = root.parent
+            # the model's tree nests the update block's params under "update_block"
+            found.add((("update_block",) if isinstance(root, RecurrentUnit) else ()) + tuple(m.path))
+        return next_fun(*args, **kwargs)
+
+    with nn.intercept_methods(record):
+        jax.eval_shape(flax_init(cfg), jax.random.PRNGKey(0))  # the modules must run: no cached trace
+    return frozenset(ck.path_to_torch_key(p + ("kernel",)) for p in found)
+
+
+# every variant at the tiny width, and one other width (the modules do not change with it)
+@pytest.mark.parametrize("name", sorted(n for n in PRESETS if n.startswith("tiny")) + ["small"])
+def test_transposed_conv_table_matches_the_model(name):
+    """The layout table is every ConvTranspose the model runs, in every variant."""
+    cfg = PRESETS[name]
     keys = ck.transposed_conv_keys()
-    ref = cv.reference_shapes(get_config("tiny"))
+    assert _traced_transposed_conv_keys(cfg) == keys
+    ref = cv.reference_shapes(cfg)
     flat = {ck.path_to_torch_key(p): v for p, v in traverse_util.flatten_dict(ref).items()}
     assert keys <= set(flat) and all(k.endswith(".weight") for k in keys)
-    # the DPT resize layers are square (16 -> 16 and 32 -> 32 channels in the tiny preset)
-    square = {k for k in keys if flat[k].shape[-1] == flat[k].shape[-2]}
-    assert {"fnet.stereo_head.resize_layers.0.weight", "fnet.mono_head.resize_layers.1.weight"} <= square
-    assert ConvTranspose.__name__ == "ConvTranspose" and len(keys) == 12
+    if name == "tiny":  # the DPT resize layers are square (16 -> 16 and 32 -> 32 channels)
+        square = {k for k in keys if flat[k].shape[-1] == flat[k].shape[-2]}
+        assert {"fnet.stereo_head.resize_layers.0.weight", "fnet.mono_head.resize_layers.1.weight"} <= square
+        assert len(keys) == 12
 
 
 @pytest.mark.parametrize("key, k, s", [("fnet.stereo_head.resize_layers.0.weight", 4, 4),

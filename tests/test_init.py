@@ -179,3 +179,33 @@ def test_host_init_names_a_parameter_it_cannot_draw():
             assert abs(v.std() - std) < 0.01 * std
         if rec.kind == "truncated_normal":
             assert np.abs(host).max() <= 2 * std / 0.87962566103423978 + 1e-9
+
+
+def test_apply_checks_param_shapes_without_tracing_initializers(monkeypatch):
+    """Applying a layer reads its existing parameters with a shape comparison: no
+    jax.eval_shape of the initializer (Flax's check, one jit trace per parameter on
+    every model trace), and a wrong shape is still Flax's error naming the parameter."""
+    import flax
+    import jax
+    import jax.numpy as jnp
+
+    from ps_jax.layers import Conv, Linear
+    from ps_jax.model import forward, param_shapes
+
+    x = jnp.ones((1, 8, 8, 4))
+    good = {"kernel": jnp.ones((3, 3, 4, 6)), "bias": jnp.zeros(6)}
+    calls = []
+    real = jax.eval_shape
+    monkeypatch.setattr(jax, "eval_shape", lambda *a, **k: calls.append(a) or real(*a, **k))
+    y = Conv(6, 3, padding=1).apply({"params": good}, x)
+    assert y.shape == (1, 8, 8, 6) and float(y[0, 4, 4, 0]) == 36.0  # 3x3x4 ones
+    cfg = get_config("tiny")
+    shapes = param_shapes(cfg)  # traced before counting: init itself may probe
+    calls.clear()
+    img = jax.ShapeDtypeStruct((1, 64, 128, 3), jnp.float32)
+    jax.jit(lambda p, a, b: forward(p, cfg, a, b, 2)["disp"]).trace(shapes, img, img)
+    assert calls == [], f"{len(calls)} jax.eval_shape calls while tracing the model"
+    with pytest.raises(flax.errors.ScopeParamShapeError, match="kernel"):
+        Conv(6, 3, padding=1).apply({"params": dict(good, kernel=jnp.ones((3, 3, 4, 5)))}, x)
+    with pytest.raises(flax.errors.ScopeParamShapeError, match="bias"):
+        Linear(6).apply({"params": {"kernel": jnp.ones((4, 6)), "bias": jnp.zeros(5)}}, x)
