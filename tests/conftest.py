@@ -33,7 +33,21 @@ def pytest_addoption(parser):
                      help="also run the heavy cases: full-size ViT-L, the fresh-virtualenv install, the 8-device step")
 
 
+# The files that take longest (compiles, subprocesses), longest first: with the README's
+# ``-n auto`` (pytest-xdist, whole files per worker, in this order) the long ones start
+# first and the short ones fill in behind them. Only the order changes, never what runs.
+LONGEST_FIRST = ("test_train_step.py", "test_recurrent.py", "test_train_guard.py", "test_refine_grad.py",
+                 "test_train_mode.py", "test_compile_cache.py", "test_model.py", "test_cli.py", "test_export.py",
+                 "test_bench.py", "test_bf16.py", "test_api.py", "test_cli_failures.py")
+
+
+def _file_rank(item) -> int:
+    name = Path(str(item.fspath)).name
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
+    items.sort(key=_file_rank)  # stable: each file's tests keep their order
     for item in items:
         if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
@@ -56,10 +70,26 @@ def require_ref(path: Path = TINY) -> Path:
     return path
 
 
-def subprocess_env(**extra) -> dict:
-    """The environment for a child Python: this checkout's packages first."""
+# Behavioural tests (a loss goes down, variants differ, a resume is bitwise, autodiff
+# matches finite differences) compile with LLVM at -O0: the same HLO, about half the
+# compile time. Parity tests against the original keep XLA's defaults, what users run.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def fast_jit(fun, **kw):
+    """``jax.jit`` with ``FAST_COMPILE``: for the behavioural tests only."""
+    return jax.jit(fun, compiler_options=FAST_COMPILE, **kw)
+
+
+def subprocess_env(fast_compile: bool = False, **extra) -> dict:
+    """The environment for a child Python: this checkout's packages first; with
+    ``fast_compile`` its XLA compiles as ``FAST_COMPILE`` (behavioural runs only)."""
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
-    return dict(os.environ, PYTHONPATH=path, **extra)
+    env = dict(os.environ, PYTHONPATH=path, **extra)
+    if fast_compile:
+        flags = " ".join(f"--{k}={v}" for k, v in FAST_COMPILE.items())
+        env["XLA_FLAGS"] = " ".join(f for f in (env.get("XLA_FLAGS", ""), flags) if f)
+    return env
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,7 @@ import pytest
 from flax import traverse_util
 
 from ps_jax.config import PRESETS, ViTConfig
+from conftest import fast_jit
 from ps_jax.model import forward, param_shapes
 
 VARIANTS = ["tiny", "tiny-convgru", "tiny-pru-noprompt", "tiny-pru-motion", "tiny-pru-prompts",
@@ -52,8 +53,8 @@ def _params(name, seed=0):
 def _fwd(cfg, iters, adaptive=False):
     """One compiled forward per (structural config, iters, mode); tol is traced."""
     if adaptive:
-        return jax.jit(lambda p, a, b, tol: forward(p, cfg, a, b, iters, tol=tol))
-    return jax.jit(lambda p, a, b: forward(p, cfg, a, b, iters))
+        return fast_jit(lambda p, a, b, tol: forward(p, cfg, a, b, iters, tol=tol))
+    return fast_jit(lambda p, a, b: forward(p, cfg, a, b, iters))
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +162,7 @@ def test_predict_tol_returns_iterations():
 def _train_step(cfg):
     from train.step import StepConfig, make_step
     sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, max_disp=64, unroll=True, freeze=())
-    return sc, jax.jit(make_step(cfg, sc))
+    return sc, fast_jit(make_step(cfg, sc))
 
 
 @pytest.mark.parametrize("name", VARIANTS)

@@ -34,6 +34,7 @@ import pytest
 
 from ps_jax.config import PRESETS, ViTConfig
 from ps_jax.model import forward, init_params
+from conftest import fast_jit
 from smooth_piece import smooth_piece
 
 pytestmark = pytest.mark.slow  # compiles the float64 model four times
@@ -106,14 +107,14 @@ def model64(x64):
         out = forward(p, cfg, l, right, ITERS, stop_disp_grad=stop, backbone_images=(lb, right))
         return jnp.sum(weights * out["disp"])
 
-    f = jax.jit(loss)
-    piece = jax.jit(smooth_piece(loss))
+    f = fast_jit(loss)
+    piece = fast_jit(smooth_piece(loss))
 
     def fs(p, l, lb):  # the smooth piece that holds at (params, left, left)
         return piece((params, left, left), (p, l, lb))
 
-    g = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(params, left, left)
-    g_stop = jax.jit(jax.grad(lambda p: loss(p, left, left, True)))(params)
+    g = fast_jit(jax.grad(loss, argnums=(0, 1, 2)))(params, left, left)
+    g_stop = fast_jit(jax.grad(lambda p: loss(p, left, left, True)))(params)
     return dict(params=params, left=left, f=f, fs=fs, g=g, g_stop=g_stop)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import subprocess_env
 from ps_jax import fileio
 from train.data import readers
 from ps_jax.datasets import DatasetError
@@ -125,8 +126,8 @@ def _cmd(run_dir, *extra, steps=4):
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     cache = tmp_path_factory.mktemp("xla_cache")
-    return dict(os.environ, PYTHONPATH=str(ROOT), JAX_COMPILATION_CACHE_DIR=str(cache),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    return subprocess_env(True, JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                          JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
 
 
 def _steps(ck):
@@ -151,6 +152,7 @@ def finished(tmp_path_factory, env):
 @pytest.mark.slow  # train.py subprocesses that compile a training step
 def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
     run = tmp_path / "run"
+    env = dict(env, XLA_FLAGS=os.environ.get("XLA_FLAGS", ""))  # XLA's default compile: over a minute here
     p = subprocess.Popen(_cmd(run, steps=50), env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     lines = []
@@ -167,7 +169,7 @@ def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
     print(f"exited {waited:.1f} s after SIGTERM")
     assert p.returncode == 75, err[-3000:]
     assert "saved step" not in out and "signal 15: before the first step, nothing to save, exiting (75)" in out
-    assert waited < 30  # the first step's compile alone takes minutes here
+    assert waited < 30  # the first step's compile alone takes 70-100 s here
     assert not (run / "ck").exists() or _steps(run / "ck") == []
     assert _rows(run) == []
 

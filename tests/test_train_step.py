@@ -91,8 +91,9 @@ def test_one_step_matches_original(golden):
     full_grad = {k: z.get("grad/" + k, np.zeros_like(v)) for k, v in torch_state.items()}
     grads, _ = _split_like(ck.state_dict_to_params(full_grad, params), state.params)
     opt = make_optimizer(sc)
-    upd, _ = opt.update(grads, opt.init(state.params), state.params)
-    stepped = ck.params_to_state_dict(merge(optax.apply_updates(state.params, upd), const))
+    # jitted: run eagerly, optax's update compiles a kernel per op and leaf shape (about 1,000)
+    apply = jax.jit(lambda p, g: optax.apply_updates(p, opt.update(g, opt.init(p), p)[0]))
+    stepped = ck.params_to_state_dict(merge(apply(state.params, grads), const))
     for k, ref in after.items():
         assert rel_err(stepped[k], ref) < 1e-4, k
     # (2) the whole step with our own gradients. Adam's first moment after one step is
@@ -323,7 +324,7 @@ def _wait(p, ready, what, timeout=600):
 @pytest.mark.slow
 def test_sigkill_sigterm_and_resume(tmp_path):
     # every run is the same program: the first compiles, the others load it from this cache
-    env = subprocess_env(JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
+    env = subprocess_env(True, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
                          JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
     steps = 16
     ref = tmp_path / "ref"
