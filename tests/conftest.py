@@ -42,7 +42,7 @@ LONGEST_FIRST = ("test_train_step.py", "test_recurrent.py", "test_train_guard.py
 
 
 def _file_rank(item) -> int:
-    name = Path(str(item.fspath)).name
+    name = item.path.name
     return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
 
 

@@ -7,7 +7,6 @@ The train.py runs share one persistent XLA cache; two step programs get compiled
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import signal
@@ -150,9 +149,9 @@ def finished(tmp_path_factory, env):
 
 
 @pytest.mark.slow  # train.py subprocesses that compile a training step
-def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path, env):
+def test_sigterm_during_the_first_compile_exits_75_at_once(tmp_path):
     run = tmp_path / "run"
-    env = dict(env, XLA_FLAGS=os.environ.get("XLA_FLAGS", ""))  # XLA's default compile: over a minute here
+    env = subprocess_env()  # XLA's default compile (over a minute here); nothing to cache
     p = subprocess.Popen(_cmd(run, steps=50), env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     lines = []

@@ -173,18 +173,21 @@ def init_state(params, cfg, sc: StepConfig, seed=0):
     return TrainState(jax.device_put(np.zeros((), np.int32)), train, opt_state, rng), const
 
 
+def _leaf_finite(x):
+    """[] bool: every element of ``x`` is finite (True for integer and bool leaves)."""
+    return jnp.all(jnp.isfinite(x)) if jnp.issubdtype(jnp.result_type(x), jnp.inexact) else jnp.bool_(True)
+
+
 def all_finite(tree):
     """True [] (a traced bool) when every element of every leaf of ``tree`` is finite."""
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+    leaves = [_leaf_finite(x) for x in jax.tree_util.tree_leaves(tree)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
 @jax.jit
 def _finite_flags(leaves):
     """One program over every leaf (not one per leaf shape): [] bool per leaf."""
-    return [jnp.all(jnp.isfinite(x)) if jnp.issubdtype(x.dtype, jnp.inexact) else jnp.bool_(True)
-            for x in leaves]
+    return [_leaf_finite(x) for x in leaves]
 
 
 def nonfinite_leaves(tree):
