@@ -66,6 +66,9 @@ class PromptStereoConfig:
     dtype: str = "float32"  # compute dtype of convs/matmuls: float32 | bfloat16 | float64
     lookup: str = "gather"  # volume sampling: gather (fast on CPU/GPU) | tent (matmul, TPU)
     remat: bool = False  # jax.checkpoint the iteration body (training memory)
+    # The original runs DINOv2 and the mono head under no_grad; False lets the loss reach
+    # them (the package's tiny default weights, whose backbone has no pretraining).
+    detach_backbone: bool = True
     # Unroll the iteration scan: XLA:CPU runs the weight-gradient convolutions inside a
     # while loop on a slow path (0.93 s vs 18 ms measured), so CPU training unrolls
     # (the training step sets it through resolve_unroll).

@@ -420,7 +420,7 @@ def config_from_json(text: str) -> PromptStereoConfig:
 
 
 # fields the weights were trained with (not max_disp, which the '576' checkpoints change, nor runtime options)
-_RUNTIME = ("max_disp", "dtype", "lookup", "remat", "unroll")
+_RUNTIME = ("max_disp", "dtype", "lookup", "remat", "unroll", "detach_backbone")
 CHECKSUM_FILE = "params.sha256"
 
 

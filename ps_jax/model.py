@@ -56,10 +56,11 @@ class FNet(nn.Module):
     def __call__(self, vit_in, batch: int):
         cfg = self.cfg
         maps, cls = DinoVisionTransformer(cfg.vit, name="pretrained")(vit_in)
-        maps = [jax.lax.stop_gradient(m) for m in maps]  # frozen backbone (no_grad upstream)
+        detach = jax.lax.stop_gradient if cfg.detach_backbone else (lambda x: x)
+        maps = [detach(m) for m in maps]  # frozen backbone (no_grad upstream)
         mono_ctx, mono_depth = DPTHead(cfg.features, cfg.out_channels, name="mono_head")(
             [m[:batch] for m in maps], mono=True)
-        mono_ctx, mono_depth = jax.lax.stop_gradient((mono_ctx, mono_depth))
+        mono_ctx, mono_depth = detach((mono_ctx, mono_depth))
         paths = DPTHead(cfg.features, cfg.out_channels, name="stereo_head")(maps, mono=False)
         feats = FeatTransfer(cfg.feat_dim, name="feat_transfer")(paths)
         return dict(vit_layers=maps, vit_cls=cls, mono_ctx=mono_ctx, mono_depth=mono_depth,

@@ -7,6 +7,7 @@ The train.py runs share one persistent XLA cache; two step programs get compiled
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import signal
@@ -78,17 +79,37 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-large, tiny-synthetic, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-large, tiny-synthetic, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
     from train.train import parse_args
 
+    import dataclasses
+
+    from train.configs.base import TrainConfig
+
     r = subprocess.run(TRAIN + ["--config", "tiny-synthetic", "--help"], capture_output=True, text=True,
-                       timeout=300, cwd=ROOT)
+                       timeout=300, cwd=ROOT, env=dict(os.environ, COLUMNS="100"))
     assert r.returncode == 0
     for field in ("--total_steps", "--crop INT INT", "--max_nonfinite_steps", "--allow_config_change", "--roots"):
         assert field in r.stdout, field
+    # every field has a help text of its own (a comment is not borrowed from a field above)
+    helps, name = {}, None
+    for line in r.stdout.splitlines():
+        body = line.strip("│ ").strip()
+        m = re.match(r"--(\w+)\s*(.*)", body)
+        if m:
+            name, body = m.group(1), re.sub(r"^(\{[^}]*\}\|)?[A-Z\[\] .{},|]+(?=\s|$)", "", m.group(2))
+            helps[name] = ""
+        if name is not None and body and not body.startswith("--"):
+            helps[name] = (helps[name] + " " + body).strip()
+    texts = {k: re.sub(r"\(default:.*", "", v, flags=re.S).strip() for k, v in helps.items()}
+    fields = [f.name for f in dataclasses.fields(TrainConfig)]
+    assert set(fields) <= set(texts)
+    assert all(texts[f] for f in fields), [f for f in fields if not texts[f]]
+    shared = [f for f in fields if [g for g in fields if texts[g] == texts[f]] != [f]]
+    assert not shared, {f: texts[f] for f in shared}
     tc = parse_args(["--config", "sceneflow", "--roots.sceneflow=/d/SF", "--crop", "64", "128", "--lr=1e-3",
                      "--export=none", "--stop_disp_grad=false", "--remat", "yes", "--tensorboard=0"])
     assert tc.roots == {"sceneflow": "/d/SF"} and tc.crop == (64, 128) and tc.lr == 1e-3

@@ -179,6 +179,26 @@ def test_declared_gradless_match_the_original():
     assert any(p.startswith("fnet/mono_head/") for p in gradless_paths(cfg, True))
 
 
+def test_attached_backbone_gradless_are_the_zero_gradients():
+    """With ``detach_backbone=False`` the loss reaches DINOv2 and the mono head: the
+    leaves with an all-zero gradient are exactly the declared gradless ones
+    (BACKBONE_UNUSED + UNUSED + DETACHED), and every ViT block and mono head conv
+    gets a non-zero one."""
+    from conftest import fast_jit
+    from train.step import gradless_paths, loss_fn
+
+    params, cfg, _, z = _fixture()
+    cfg = cfg.replace(detach_backbone=False, unroll=True)
+    grads = fast_jit(jax.grad(lambda p: loss_fn(p, cfg, _batch(z), 2, max_disp=64)[0]))(params)
+    zero = {"/".join(k) for k, g in traverse_util.flatten_dict(grads).items() if not np.any(np.asarray(g))}
+    assert zero == set(gradless_paths(cfg, True))
+    assert not any(p.startswith(("fnet/pretrained/blocks", "fnet/mono_head/scratch/output_conv"))
+                   for p in zero)
+    vit = lambda paths: {p for p in paths if p.startswith("fnet/pretrained/")}
+    assert vit(zero) == {"fnet/pretrained/mask_token"}
+    assert len(vit(gradless_paths(cfg.replace(detach_backbone=True), True))) > 100
+
+
 def test_initial_optimizer_state_is_optax_own():
     """init_state makes AdamW's state on the host (zeros): bitwise what optax's init
     gives, leaf for leaf, for the default freeze and for none."""

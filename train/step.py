@@ -115,12 +115,18 @@ UNUSED = ("fnet/stereo_head/scratch/output_conv1", "fnet/stereo_head/scratch/out
           "update_block/stereo_pru_3/resConfUnit1")
 # ... and reached only through the disparity the original detaches at every iteration.
 DETACHED = ("conf_0", "conf_1")
+# With the backbone attached (cfg.detach_backbone False) NO_GRAD gives way to the few
+# backbone leaves the forward never reads (no masking; the mono head's refinenet4 gets
+# a single input).
+BACKBONE_UNUSED = ("fnet/pretrained/mask_token", "fnet/mono_head/scratch/refinenet4/resConfUnit1")
 
 
 def gradless_paths(cfg, stop_disp_grad=True, freeze=()):
     """Paths ('a/b/kernel') of non-frozen leaves of ``cfg``'s model that never receive
-    a gradient: NO_GRAD, UNUSED, and DETACHED when ``stop_disp_grad``."""
-    prefixes = NO_GRAD + UNUSED + (DETACHED if stop_disp_grad else ())
+    a gradient: NO_GRAD (BACKBONE_UNUSED when the backbone is attached), UNUSED, and
+    DETACHED when ``stop_disp_grad``."""
+    backbone = NO_GRAD if getattr(cfg, "detach_backbone", True) else BACKBONE_UNUSED
+    prefixes = backbone + UNUSED + (DETACHED if stop_disp_grad else ())
     paths = map(_key, traverse_util.flatten_dict(_abstract_params(cfg)))
     return frozenset(p for p in paths if _matches(p, prefixes) and not _matches(p, freeze))
 

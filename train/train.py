@@ -303,7 +303,7 @@ def run(tc):
                                      + "; ".join(changes) + " (pass --allow_config_change True to resume anyway)")
         if changes:
             print(f"resuming with a changed config: {'; '.join(changes)}", flush=True)
-    mcfg = get_config(tc.preset).replace(dtype=tc.dtype, remat=tc.remat)
+    mcfg = get_config(tc.preset).replace(dtype=tc.dtype, remat=tc.remat, detach_backbone=tc.detach_backbone)
     if tc.max_disp is not None:
         mcfg = mcfg.replace(max_disp=int(tc.max_disp))
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,

@@ -11,11 +11,12 @@ from train.step import ORIGINAL_FREEZE
 class TrainConfig:
     """Every knob of ``train/train.py``; override any field on the command line (``--help`` lists them)."""
 
-    name: str = "custom"
+    name: str = "custom"  # the run's name ({name} in the folders below)
     # model
-    preset: str = "vitl"
+    preset: str = "vitl"  # a ps_jax.config preset: tiny, small, vitl (or an ablation row)
     init: str | None = None  # DAv2 .pth (the original's start), a PromptStereo checkpoint, or None (random)
     freeze: tuple[str, ...] = ORIGINAL_FREEZE  # path prefixes held fixed (no gradient, no optimizer state)
+    detach_backbone: bool = True  # False: the loss reaches DINOv2 and the mono head (the original detaches them)
     dtype: str = "bfloat16"  # compute dtype (params stay float32)
     remat: bool = False  # jax.checkpoint of each refinement iteration
     max_disp: int | None = None  # the cost volume's range (None: the preset's); the weights do not depend on it
@@ -23,43 +24,40 @@ class TrainConfig:
     data: str = "sceneflow"  # a mix of train/data/readers.py, or 'synthetic'
     roots: dict[str, str] = dataclasses.field(default_factory=dict)  # dataset name -> root folder
     synth_size: tuple[int, int] = (256, 512)  # rendered size of the synthetic scenes, before augmenting
-    synth_max_disp: float = 64.0
+    synth_max_disp: float = 64.0  # largest rendered disparity (px, before the augmentor's scaling)
     synth_photos: str | None = None  # 'skimage': some surfaces show scikit-image's sample photographs
-    synth_photo_prob: float = 0.5
-    synth_length: int = 1_000_000
+    synth_photo_prob: float = 0.5  # share of the surfaces that show a photograph
+    synth_length: int = 1_000_000  # scenes per pass over the synthetic set
     synth_style: str = "basic"  # a scene style of train/data/synthetic.py: 'basic' or 'real'
-    crop: tuple[int, int] = (384, 768)
+    crop: tuple[int, int] = (384, 768)  # training crop (H W) after the augmentor
     batch: int = 8  # global batch over all devices and hosts
     workers: int = 4  # loader processes per host
     # optimisation (the original: AdamW 2e-4, wd 0.01, OneCycle pct 0.01, clip 1.0)
-    lr: float = 2e-4
-    total_steps: int = 200_000
-    # end this sitting after this step (saved, not exported); the schedule still runs to total_steps
-    stop_step: int | None = None
-    pct_start: float = 0.01
-    weight_decay: float = 0.01
-    clip: float = 1.0
-    train_iters: int = 16
-    stop_disp_grad: bool = True
-    seed: int = 666
-    # a step with a non-finite loss, gradient norm or update is skipped; this many in a row stop the run
-    max_nonfinite_steps: int = 5
+    lr: float = 2e-4  # OneCycle's peak learning rate
+    total_steps: int = 200_000  # the schedule's length
+    stop_step: int | None = None  # end this sitting after this step (saved, not exported); the schedule runs on
+    pct_start: float = 0.01  # share of the schedule spent warming up
+    weight_decay: float = 0.01  # AdamW's decoupled weight decay
+    clip: float = 1.0  # gradient-norm clip (torch's clip_grad_norm_)
+    train_iters: int = 16  # refinement iterations in the training forward
+    stop_disp_grad: bool = True  # detach the disparity at each iteration (the original); False: through all
+    seed: int = 666  # initial weights, data order and augmentation
+    max_nonfinite_steps: int = 5  # non-finite steps are skipped; this many in a row stop the run (exit 3)
     # parallelism
     distributed: bool = False  # call jax.distributed.initialize()
     num_devices: int | None = None  # None = all
     fsdp_min_size: int | None = None  # shard leaves with at least this many elements over 'data'
-    # validation: (eval dataset name, root) pairs of ps_jax.datasets, skipped where absent
-    val_every: int = 10_000
-    val_sets: tuple[tuple[str, str], ...] = ()
+    # validation
+    val_every: int = 10_000  # steps between validations
+    val_sets: tuple[tuple[str, str], ...] = ()  # (eval dataset name, root) pairs of ps_jax.datasets; absent ones skipped
     val_synthetic: int = 0  # held-out synthetic pairs (at the crop size) to validate on
-    val_iters: int = 32
-    best_metric: str | None = "val/mean_epe"
+    val_iters: int = 32  # refinement iterations when validating
+    best_metric: str | None = "val/mean_epe"  # the validation figure that keeps the best checkpoint (lower is better)
     # checkpoints and logs
-    ckpt_dir: str = "runs/{name}/checkpoints"
-    ckpt_every: int = 10_000
-    keep: int = 3
-    log_dir: str = "runs/{name}"
-    tensorboard: bool = True
+    ckpt_dir: str = "runs/{name}/checkpoints"  # orbax checkpoints, resumed from when present
+    ckpt_every: int = 10_000  # steps between checkpoints
+    keep: int = 3  # newest checkpoints kept (the best one is kept besides)
+    log_dir: str = "runs/{name}"  # metrics.jsonl and TensorBoard events
+    tensorboard: bool = True  # write TensorBoard event files
     export: str | None = "runs/{name}/final.safetensors"  # final weights, original torch layout
-    # resume even though a field that changes the run differs from the checkpoint's
-    allow_config_change: bool = False
+    allow_config_change: bool = False  # resume though a field that changes the run differs from the checkpoint's
