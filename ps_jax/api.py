@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compile_cache, convert, memory
+from . import compile_cache, convert, memory, trace_cache
 from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
@@ -141,8 +141,8 @@ class Model:
         self.check_memory(left.shape[1], left.shape[2], left.shape[0], max_memory)
         left, crop = pad_images(left)
         right, _ = pad_images(right)
-        disp, used = _predict(self.params, left, right, np.int32(iters),
-                              np.float32(-1.0 if tol is None else tol), cfg=self.config)
+        program = trace_cache.predict_program(self.config, self.params, left)
+        disp, used = program(self.params, left, right, np.int32(iters), np.float32(-1.0 if tol is None else tol))
         disp = np.ascontiguousarray(np.asarray(disp)[:, crop[0], crop[1]])
         used = np.asarray(used)
         if single:

@@ -20,7 +20,7 @@ from flax import traverse_util
 
 from . import torch_layout as ck
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
-from .model import init_params, param_shapes
+from .model import init_params
 
 _HEADS = {v.embed_dim: v.num_heads for v in VIT_PRESETS.values()}
 _LAYERS = {v.depth: v.layers for v in VIT_PRESETS.values()}
@@ -272,8 +272,9 @@ def infer_config(state: Mapping[str, np.ndarray], preset=None, max_disp: Optiona
 @functools.lru_cache(maxsize=8)
 def reference_shapes(cfg: PromptStereoConfig):
     """The param tree of `cfg` as ShapeDtypeStructs (no compute; traced once per
-    config: callers only read it)."""
-    return param_shapes(cfg)
+    config, or read from the trace cache of an earlier process: callers only read it)."""
+    from . import trace_cache
+    return trace_cache.param_shapes(cfg)
 
 
 def torch_shapes(cfg: PromptStereoConfig) -> Dict[str, Tuple[int, ...]]:

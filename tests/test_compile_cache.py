@@ -1,5 +1,6 @@
 """The persistent compilation cache: on by default in the user cache folder, hit by a
-second process, off with PS_JAX_COMPILATION_CACHE=0, never over a user's own setting."""
+second process, off with PS_JAX_COMPILATION_CACHE=0, never over a user's own setting;
+the trace cache beside it (`ps_jax.trace_cache`): a second process traces nothing."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from ps_jax import compile_cache
+from ps_jax import compile_cache, trace_cache
 
 from conftest import ROOT, TINY, require_ref
 
@@ -25,6 +26,15 @@ def count(name, **kw):
     events[name] = events.get(name, 0) + 1
 jax.monitoring.register_event_listener(count)
 import ps_jax
+from ps_jax import api, model as model_lib
+traces = dict(forward=0, init=0)  # the model traced for predict, the Flax init traced for the shapes
+def counting(fn, name):
+    def wrapped(*a, **k):
+        traces[name] += 1
+        return fn(*a, **k)
+    return wrapped
+api.forward = counting(api.forward, "forward")
+model_lib.trace_init = counting(model_lib.trace_init, "init")
 model = ps_jax.load_model(sys.argv[1])
 left = np.random.default_rng(0).uniform(0, 255, (64, 128, 3)).astype(np.float32)
 t = time.perf_counter()
@@ -34,7 +44,7 @@ print(json.dumps(dict(seconds=seconds, hits=events.get("/jax/compilation_cache/c
                       misses=events.get("/jax/compilation_cache/cache_misses", 0),
                       cache_dir=jax.config.jax_compilation_cache_dir,
                       max_size=jax.config.jax_compilation_cache_max_size,
-                      disp_sum=float(np.float64(disp).sum()))))
+                      disp_sum=float(np.float64(disp).sum()), traces=traces)))
 """
 
 
@@ -72,19 +82,34 @@ def test_second_process_hits_the_cache(tmp_path):
     for r in first:
         assert r["cache_dir"] == str(cache)
         assert r["max_size"] == compile_cache.MAX_BYTES  # a size bound: jax locks reads and writes
+    traces = tmp_path / "xdg" / "ps-jax" / "traces"
+    written = {p.name: p.read_bytes() for p in traces.iterdir()}
+    assert sorted(n.split("-")[0] for n in written) == ["predict", "shapes"], written.keys()
+    assert all(r["traces"]["forward"] >= 1 and r["traces"]["init"] >= 1 for r in first), first
     second = _finish(_start(tmp_path, "1"))
     assert second["hits"] >= 1 and second["misses"] == 0, second
+    assert second["traces"] == {"forward": 0, "init": 0}, second  # shapes and program read back
     assert _entries(cache) == entries  # nothing new compiled, nothing rewritten
+    assert {p.name: p.read_bytes() for p in traces.iterdir()} == written
     assert second["disp_sum"] == first[0]["disp_sum"] == first[1]["disp_sum"]
     # loading the executable beats compiling it (several seconds for the tiny model)
     assert second["seconds"] < min(r["seconds"] for r in first), (second, first)
+    # the exported program computes what the plain jitted predict computes, bit for bit
+    plain = _finish(_start(tmp_path / "off", "0"))
+    assert plain["disp_sum"] == second["disp_sum"] and plain["traces"]["forward"] == 1
+    # a garbled entry is traced again and rewritten whole
+    for name in written:
+        (traces / name).write_bytes(b"\x00garbled")
+    third = _finish(_start(tmp_path, "1"))
+    assert third["traces"] == {"forward": 1, "init": 1} and third["disp_sum"] == second["disp_sum"], third
+    assert {p.name: p.read_bytes() for p in traces.iterdir()} == written
 
 
 def test_off_switch_writes_nothing(tmp_path):
     require_ref()
     r = _finish(_start(tmp_path, "0"))
     assert r["cache_dir"] is None and r["hits"] == 0 and r["misses"] == 0
-    assert not (tmp_path / "xdg").exists()
+    assert not (tmp_path / "xdg").exists()  # no compilation cache and no trace cache
 
 
 def test_default_folder_and_switch():
@@ -106,6 +131,7 @@ def test_user_setting_wins(tmp_path, monkeypatch):
         assert compile_cache.enable_compilation_cache(True) == tmp_path / "mine"
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
         assert jax.config.jax_compilation_cache_max_size == -1
+        assert trace_cache.folder() is None  # no trace cache beside a folder ps-jax does not own
     finally:
         jax.config.update("jax_compilation_cache_dir", None)
     assert not (tmp_path / "xdg").exists()

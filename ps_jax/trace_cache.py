@@ -1,0 +1,155 @@
+"""Traces kept between processes, beside the compilation cache.
+
+With jax's persistent compilation cache a second process no longer compiles, but it
+still traces: the Flax init that tells which parameter shapes a checkpoint must hold
+(about 2.5 s for the tiny preset on a 2-core CPU) and the inference program of each
+padded shape (about 2 s more). When the compilation cache is ps-jax's own
+(`ps_jax.compile_cache`, on by default for `load_model` and the CLI), both are kept
+in `<user cache>/ps-jax/traces`:
+
+- `shapes-<key>.json`: `model.param_shapes(cfg)` as {"a/b/kernel": [shape, dtype]}.
+- `predict-<key>.bin`: `jax.export` of `api._predict` for one config, parameter
+  layout and padded input shape (the iteration count and tolerance stay arguments).
+
+The key hashes everything a trace depends on: the config, the shapes and dtypes of
+the parameters and inputs, the versions of jax, jaxlib and flax, the jax options
+that change a trace (x64, default matmul precision), the backend, and the source of
+this package, so any edit of the model makes new entries. Entries are written whole
+(a temporary file renamed into place), so processes may share the folder; an entry
+that does not read back is traced again and rewritten. A user who set their own
+jax cache folder, or turned the cache off, gets no trace cache.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+from importlib import metadata
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from . import compile_cache, fileio
+
+
+def folder() -> Optional[Path]:
+    """`<user cache>/ps-jax/traces` while jax's compilation cache is ps-jax's own, else None."""
+    active = compile_cache.active_cache_dir()
+    default = compile_cache.default_cache_dir()
+    if active is None or active.resolve() != default.resolve():
+        return None
+    return default.parent / "traces"
+
+
+@functools.lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """sha256 over this package's Python sources (path and bytes, sorted)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _versions() -> dict:
+    out = {}
+    for dist in ("jax", "jaxlib", "flax"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:  # pragma: no cover
+            out[dist] = None
+    return out
+
+
+def key(kind: str, **fields) -> str:
+    """A hex digest of `fields` plus what every trace depends on."""
+    payload = dict(fields, kind=kind, source=_source_digest(), versions=_versions(),
+                   backend=jax.default_backend(), x64=bool(jax.config.jax_enable_x64),
+                   precision=str(jax.config.jax_default_matmul_precision))
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:32]
+
+
+def _config_fields(cfg) -> dict:
+    import dataclasses
+    return dataclasses.asdict(cfg)
+
+
+def _read(path: Path) -> Optional[bytes]:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
+
+
+def _write(path: Path, data: bytes) -> None:
+    try:
+        with fileio.atomic_write(path, "wb") as f:
+            f.write(data)
+    except OSError:
+        pass  # an unwritable cache only costs the trace next time
+
+
+def param_shapes(cfg, height: int = 64, width: int = 128):
+    """`model.param_shapes(cfg, height, width)`, read from the trace cache when it
+    holds them (and written there after a trace)."""
+    from flax import traverse_util
+
+    from .model import param_shapes as traced
+
+    d = folder()
+    if d is None:
+        return traced(cfg, height, width)
+    path = d / f"shapes-{key('shapes', cfg=_config_fields(cfg), height=height, width=width)}.json"
+    raw = _read(path)
+    if raw is not None:
+        try:
+            flat = json.loads(raw)
+            return traverse_util.unflatten_dict(
+                {tuple(k.split("/")): jax.ShapeDtypeStruct(tuple(s), np.dtype(t)) for k, (s, t) in flat.items()})
+        except (ValueError, TypeError):
+            pass  # garbled: trace again and rewrite
+    shapes = traced(cfg, height, width)
+    flat = {"/".join(k): [list(v.shape), np.dtype(v.dtype).name]
+            for k, v in traverse_util.flatten_dict(shapes).items()}
+    _write(path, json.dumps(flat).encode())
+    return shapes
+
+
+def _avals(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(np.shape(x)), np.dtype(x.dtype).name) for x in leaves)
+
+
+def predict_program(cfg, params, left) -> Callable:
+    """The jitted inference for `api._predict`'s arguments
+    `(params, left, right, iters int32, tol float32)`: from the trace cache's
+    exported program when it is on, else `api._predict` itself."""
+    if folder() is None:
+        from .api import _predict
+        return functools.partial(_predict, cfg=cfg)
+    treedef, avals = _avals(params)
+    return _exported_program(cfg, treedef, avals, tuple(left.shape), np.dtype(left.dtype).name)
+
+
+@functools.lru_cache(maxsize=32)
+def _exported_program(cfg, treedef, avals, shape, dtype) -> Callable:
+    from .api import _predict
+
+    path = folder() / f"predict-{key('predict', cfg=_config_fields(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
+    raw = _read(path)
+    exported = None
+    if raw is not None:
+        try:
+            exported = jax.export.deserialize(bytearray(raw))
+        except Exception:  # noqa: BLE001 - any unreadable entry is traced again
+            exported = None
+    if exported is None:
+        params = jax.tree_util.tree_unflatten(treedef, [jax.ShapeDtypeStruct(s, t) for s, t in avals])
+        image = jax.ShapeDtypeStruct(shape, dtype)
+        scalar = lambda t: jax.ShapeDtypeStruct((), t)
+        exported = jax.export.export(jax.jit(functools.partial(_predict, cfg=cfg)))(
+            params, image, image, scalar(np.int32), scalar(np.float32))
+        _write(path, bytes(exported.serialize()))
+    return jax.jit(exported.call)
