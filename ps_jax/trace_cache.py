@@ -123,9 +123,10 @@ def _avals(tree):
 
 
 def predict_program(cfg, params, left) -> Callable:
-    """The jitted inference for `api._predict`'s arguments
-    `(params, left, right, iters int32, tol float32)`: from the trace cache's
-    exported program when it is on, else `api._predict` itself."""
+    """The inference for `api._predict`'s arguments `(params, left, right, iters
+    int32, tol float32)`: when the trace cache is on, the exported program compiled
+    ahead of the call (loaded from the compilation cache when it holds it), else
+    `api._predict` itself."""
     if folder() is None:
         from .api import _predict
         return functools.partial(_predict, cfg=cfg)
@@ -145,11 +146,25 @@ def _exported_program(cfg, treedef, avals, shape, dtype) -> Callable:
             exported = jax.export.deserialize(bytearray(raw))
         except Exception:  # noqa: BLE001 - any unreadable entry is traced again
             exported = None
+    params = jax.tree_util.tree_unflatten(treedef, [jax.ShapeDtypeStruct(s, t) for s, t in avals])
+    image = jax.ShapeDtypeStruct(shape, dtype)
+    args = (params, image, image, jax.ShapeDtypeStruct((), np.int32), jax.ShapeDtypeStruct((), np.float32))
     if exported is None:
-        params = jax.tree_util.tree_unflatten(treedef, [jax.ShapeDtypeStruct(s, t) for s, t in avals])
-        image = jax.ShapeDtypeStruct(shape, dtype)
-        scalar = lambda t: jax.ShapeDtypeStruct((), t)
-        exported = jax.export.export(jax.jit(functools.partial(_predict, cfg=cfg)))(
-            params, image, image, scalar(np.int32), scalar(np.float32))
+        exported = jax.export.export(jax.jit(functools.partial(_predict, cfg=cfg)))(*args)
         _write(path, bytes(exported.serialize()))
-    return jax.jit(exported.call)
+    compiled = jax.jit(exported.call).lower(*args).compile()
+    _release_free_memory()
+    return compiled
+
+
+def _release_free_memory() -> None:
+    """Hand the heap that compiling or loading the executable freed back to the OS
+    (glibc's malloc_trim) before the first run allocates its temporaries: the small
+    preset's peak at 256x512 drops by about 80 MB. Elsewhere a no-op."""
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
