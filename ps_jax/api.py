@@ -16,8 +16,8 @@ from .config import PromptStereoConfig, get_config
 from .model import forward, init_params
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
-DEFAULT_WEIGHTS = "ps_jax_tiny_real_large.safetensors"
-# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real_large.py)
+DEFAULT_WEIGHTS = "ps_jax_tiny_real_backbone.safetensors"
+# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real_backbone.py)
 DEFAULT_WEIGHTS_MAX_DISP = 128
 
 

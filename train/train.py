@@ -383,7 +383,8 @@ def run(tc):
         if bad:
             raise RunError(EX_DIVERGED, f"not exporting {tc.export}: non-finite values in {', '.join(bad[:5])}")
         Path(tc.export).parent.mkdir(parents=True, exist_ok=True)
-        save_torch(tc.export, final, cfg=mcfg)
+        # the stored config is the inference one: detach_backbone only routes training gradients
+        save_torch(tc.export, final, cfg=mcfg.replace(detach_backbone=True))
         print(f"exported {tc.export}", flush=True)
     return metrics
 

@@ -6,8 +6,9 @@ Starts from the tiny-real weights (train/init/ps_jax_tiny_real.safetensors, the 
 weights before this run); the crop grows from 128x256 to 192x384 and the rendered
 disparities from 72 to 90 px (about 119 px after the augmentor's scaling, inside the
 cost volume's 128). Checkpoints are chosen on held-out synthetic pairs of the same
-style and size (val/mean_epe), never on a real pair. The shipped default weights
-(ps_jax/weights/ps_jax_tiny_real_large.safetensors) are this run's final step, 520.
+style and size (val/mean_epe), never on a real pair. Its final step, 520, was the
+shipped default until tiny-real-backbone continued it
+(train/init/ps_jax_tiny_real_large.safetensors).
 
     python train/train.py --config tiny-real-large
 """
