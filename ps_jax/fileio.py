@@ -148,7 +148,8 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterato
         raise
 
 
-def _write_bytes(path: str | os.PathLike, data: bytes) -> None:
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write a binary file atomically."""
     with atomic_write(path, "wb") as f:
         f.write(data)
 
@@ -407,7 +408,7 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(a))
     if not ok:
         raise ValueError(f"PNG encoding failed ({path})")
-    _write_bytes(path, buf.tobytes())
+    write_bytes(path, buf.tobytes())
 
 
 # ---------------------------------------------------------------------------
@@ -457,7 +458,7 @@ def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
     ok, buf = cv2.imencode(".pfm", a)
     if not ok:
         raise ValueError(f"OpenCV could not encode a PFM of shape {a.shape}")
-    _write_bytes(path, buf.tobytes())
+    write_bytes(path, buf.tobytes())
 
 
 # ---------------------------------------------------------------------------

@@ -21,6 +21,7 @@ jax cache folder, or turned the cache off, gets no trace cache.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -36,9 +37,8 @@ from . import compile_cache, fileio
 
 def folder() -> Optional[Path]:
     """`<user cache>/ps-jax/traces` while jax's compilation cache is ps-jax's own, else None."""
-    active = compile_cache.active_cache_dir()
     default = compile_cache.default_cache_dir()
-    if active is None or active.resolve() != default.resolve():
+    if compile_cache.active_cache_dir() != default:  # None, or a folder of the user's
         return None
     return default.parent / "traces"
 
@@ -71,11 +71,6 @@ def key(kind: str, **fields) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:32]
 
 
-def _config_fields(cfg) -> dict:
-    import dataclasses
-    return dataclasses.asdict(cfg)
-
-
 def _read(path: Path) -> Optional[bytes]:
     try:
         return path.read_bytes()
@@ -85,8 +80,7 @@ def _read(path: Path) -> Optional[bytes]:
 
 def _write(path: Path, data: bytes) -> None:
     try:
-        with fileio.atomic_write(path, "wb") as f:
-            f.write(data)
+        fileio.write_bytes(path, data)
     except OSError:
         pass  # an unwritable cache only costs the trace next time
 
@@ -101,7 +95,7 @@ def param_shapes(cfg, height: int = 64, width: int = 128):
     d = folder()
     if d is None:
         return traced(cfg, height, width)
-    path = d / f"shapes-{key('shapes', cfg=_config_fields(cfg), height=height, width=width)}.json"
+    path = d / f"shapes-{key('shapes', cfg=dataclasses.asdict(cfg), height=height, width=width)}.json"
     raw = _read(path)
     if raw is not None:
         try:
@@ -138,7 +132,7 @@ def predict_program(cfg, params, left) -> Callable:
 def _exported_program(cfg, treedef, avals, shape, dtype) -> Callable:
     from .api import _predict
 
-    path = folder() / f"predict-{key('predict', cfg=_config_fields(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
+    path = folder() / f"predict-{key('predict', cfg=dataclasses.asdict(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
     raw = _read(path)
     exported = None
     if raw is not None:
