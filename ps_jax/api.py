@@ -13,7 +13,6 @@ import numpy as np
 
 from . import compile_cache, convert, memory, trace_cache
 from .config import PromptStereoConfig, get_config
-from .model import forward, init_params
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
 DEFAULT_WEIGHTS = "ps_jax_tiny_real_backbone.safetensors"
@@ -36,6 +35,8 @@ def _predict(params, left, right, iters, tol, cfg: PromptStereoConfig):
     iters int32 and tol float32 are traced (a new count or tolerance does not
     recompile; tol < 0 never stops early) -> (float32 disparity `[B,H,W]` of the
     padded images, iterations used `[B]`)."""
+    from .model import forward  # here, not at the top: a cached program runs without Flax
+
     out = forward(params, cfg, left, right, iters, tol=tol)
     return out["disp"].astype(jnp.float32), out["iters_used"]
 
@@ -184,6 +185,8 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
         if path is None:
             cfg = get_config(preset or "tiny")
             cfg = cfg.replace(dtype=dtype, **({"max_disp": int(max_disp)} if max_disp else {}))
+            from .model import init_params
+
             return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny")
     path = Path(path)
     params, cfg, kind = convert.load_params(path, preset, max_disp, seed)

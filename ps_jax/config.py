@@ -189,3 +189,12 @@ def resolve_unroll(requested: bool | None, backend: str | None = None) -> bool:
 
         backend = jax.default_backend()
     return backend == "cpu"
+
+
+# In config, not vit.py, because the memory estimate of every predict needs it without importing Flax.
+HEADS_PER_CHUNK = 4  # measured on a 2-core CPU: 4 heads' logits (4 MB at 513 tokens) stay in cache
+
+
+def attention_chunk(n_heads: int) -> int:
+    """Heads per chunk of the attention core: the largest divisor of n_heads <= HEADS_PER_CHUNK."""
+    return max(g for g in range(1, HEADS_PER_CHUNK + 1) if n_heads % g == 0)

@@ -16,11 +16,10 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import jax
 import numpy as np
-from flax import traverse_util
 
 from . import torch_layout as ck
+from . import tree
 from .config import PRESETS, VARIANT_FIELDS, VIT_PRESETS, PromptStereoConfig, ViTConfig, get_config
-from .model import init_params
 
 _HEADS = {v.embed_dim: v.num_heads for v in VIT_PRESETS.values()}
 _LAYERS = {v.depth: v.layers for v in VIT_PRESETS.values()}
@@ -280,7 +279,7 @@ def reference_shapes(cfg: PromptStereoConfig):
 def torch_shapes(cfg: PromptStereoConfig) -> Dict[str, Tuple[int, ...]]:
     """{torch state_dict key: torch-layout shape} of `cfg` (no compute)."""
     out = {}
-    for path, s in traverse_util.flatten_dict(reference_shapes(cfg)).items():
+    for path, s in tree.flatten(reference_shapes(cfg)).items():
         key = ck.path_to_torch_key(path)
         out[key] = tuple(ck._to_torch(key, np.broadcast_to(np.float32(0), s.shape)).shape)
     return out
@@ -321,6 +320,7 @@ def fresh_state_dict(cfg: PromptStereoConfig, keys, seed: int = 0) -> Dict[str, 
     try:
         out = torch_default_init(shapes, keys, seed)
     except KeyError:
+        from .model import init_params  # imports Flax: only when a checkpoint lacks tensors
         full = ck.params_to_state_dict(init_params(cfg, seed))
         return {k: full[k] for k in keys}
     if cfg.prompt_block == "zero_init":  # the prompt blocks' 1x1 output starts at zero
@@ -429,7 +429,7 @@ def params_sha256(params) -> str:
     """sha256 over every leaf in sorted path order: path, dtype, shape, then the bytes (C order)."""
     import hashlib
     h = hashlib.sha256()
-    for path, v in sorted(traverse_util.flatten_dict(params).items()):
+    for path, v in sorted(tree.flatten(params).items()):
         a = np.ascontiguousarray(np.asarray(v))
         h.update(f"{'/'.join(path)}|{a.dtype.str}|{a.shape}\n".encode())
         h.update(memoryview(a).cast("B"))
@@ -463,7 +463,7 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
     directory = Path(directory).resolve()
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise FileExistsError(f"output directory is not empty: {directory}")
-    check_finite({"/".join(p): np.asarray(v) for p, v in traverse_util.flatten_dict(params).items()}, "params to save")
+    check_finite({"/".join(p): np.asarray(v) for p, v in tree.flatten(params).items()}, "params to save")
     directory.parent.mkdir(parents=True, exist_ok=True)
     fileio.clean_stale_tmp(directory)
     tmp = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
@@ -490,10 +490,10 @@ def _stored_shapes(params_dir: Path) -> Dict[Tuple[str, ...], tuple]:
     import orbax.checkpoint as ocp
     with ocp.StandardCheckpointer() as c:
         meta = c.metadata(params_dir)
-    tree = getattr(getattr(meta, "item_metadata", meta), "tree", None)
-    if tree is None:
-        tree = getattr(meta, "item_metadata", meta)
-    return {p: tuple(v.shape) for p, v in traverse_util.flatten_dict(tree).items()}
+    saved = getattr(getattr(meta, "item_metadata", meta), "tree", None)
+    if saved is None:
+        saved = getattr(meta, "item_metadata", meta)
+    return {p: tuple(v.shape) for p, v in tree.flatten(saved).items()}
 
 
 def validate_config(cfg: PromptStereoConfig, shapes: Mapping[Tuple[str, ...], tuple], source) -> None:
@@ -522,7 +522,7 @@ def validate_config(cfg: PromptStereoConfig, shapes: Mapping[Tuple[str, ...], tu
     problems += [f"{f}={a} but the stored arrays give {b}" for f, a, b in pairs if a != b]
     if not problems:
         try:
-            ref = {p: tuple(x.shape) for p, x in traverse_util.flatten_dict(reference_shapes(cfg)).items()}
+            ref = {p: tuple(x.shape) for p, x in tree.flatten(reference_shapes(cfg)).items()}
         except ValueError as e:  # the config itself is invalid (PromptStereoConfig's own checks)
             raise ck.CheckpointError(f"{source}: {e}") from None
         missing = sorted(set(ref) - set(shapes))

@@ -31,20 +31,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import tree
+
 FORMAT = "ps-jax-export/1"
 EXPORTED, WEIGHTS, META = "exported.bin", "weights.safetensors", "meta.json"
 
 
 def flat_weights(params) -> Dict[str, np.ndarray]:
     """Nested param dict -> {"a/b/kernel": float32 array}."""
-    from flax import traverse_util
     return {"/".join(p): np.ascontiguousarray(np.asarray(v, np.float32))
-            for p, v in traverse_util.flatten_dict(params).items()}
+            for p, v in tree.flatten(params).items()}
 
 
 def _nest(flat: Dict[str, jax.Array]):
-    from flax import traverse_util
-    return traverse_util.unflatten_dict({tuple(k.split("/")): v for k, v in flat.items()})
+    return tree.unflatten({tuple(k.split("/")): v for k, v in flat.items()})
 
 
 def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32,

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import os
 
-from .config import PromptStereoConfig
-from .vit import attention_chunk
+from .config import PromptStereoConfig, attention_chunk
 
 __all__ = ["estimate_bytes", "available_bytes", "check_memory", "MemoryLimitError", "format_bytes"]
 
@@ -36,7 +35,7 @@ def estimate_bytes(cfg: PromptStereoConfig, batch: int, height: int, width: int,
               + 0.6e6 + P * (1.73 * features + 6.58 * max_disp * gwc_group / 16)
               + 3.27 * g * T^2                                         (attention)
 
-    with g the view-heads the ViT's attention core holds at once (`vit.attention_chunk`
+    with g the view-heads the ViT's attention core holds at once (`config.attention_chunk`
     of the 2 * batch * num_heads view-heads; it runs them a chunk at a time).
 
     Least-squares fit of XLA's temporaries for the tiny preset (features 32, max_disp

@@ -15,7 +15,8 @@ from typing import Dict, Mapping, Tuple
 
 import jax
 import numpy as np
-from flax import traverse_util
+
+from . import tree
 
 _LN = re.compile(r"(^|\.)(norm|norm1|norm2)\.weight$")
 
@@ -105,7 +106,7 @@ def _shape(s) -> str:
 def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:
     """torch state_dict (numpy arrays) -> Flax params, strictly against `reference`
     (a param tree or a tree of ShapeDtypeStructs of the target config)."""
-    ref = traverse_util.flatten_dict(reference)
+    ref = tree.flatten(reference)
     ref_keys = {path_to_torch_key(p): p for p in ref}
     missing = [k for k in ref_keys if k not in state]
     unexpected = [k for k in state if k not in ref_keys]
@@ -135,10 +136,10 @@ def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) ->
         if bad:
             lines.append(f"{len(bad)} mis-shaped: " + "; ".join(bad))
         raise CheckpointError("checkpoint does not fit the model: " + " | ".join(lines))
-    return traverse_util.unflatten_dict(out)
+    return tree.unflatten(out)
 
 
 def params_to_state_dict(params: Mapping) -> Dict[str, np.ndarray]:
     """Flax params -> torch state_dict layout (numpy), in the original key names."""
     return {path_to_torch_key(p): np.ascontiguousarray(_to_torch(path_to_torch_key(p), np.asarray(v)))
-            for p, v in traverse_util.flatten_dict(params).items()}
+            for p, v in tree.flatten(params).items()}

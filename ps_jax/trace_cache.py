@@ -32,7 +32,7 @@ from typing import Callable, Optional
 import jax
 import numpy as np
 
-from . import compile_cache, fileio
+from . import compile_cache, fileio, tree
 
 
 def folder() -> Optional[Path]:
@@ -87,10 +87,11 @@ def _write(path: Path, data: bytes) -> None:
 
 def param_shapes(cfg, height: int = 64, width: int = 128):
     """`model.param_shapes(cfg, height, width)`, read from the trace cache when it
-    holds them (and written there after a trace)."""
-    from flax import traverse_util
-
-    from .model import param_shapes as traced
+    holds them (and written there after a trace). Only a miss imports the model
+    (and with it Flax)."""
+    def traced(*args):
+        from .model import param_shapes
+        return param_shapes(*args)
 
     d = folder()
     if d is None:
@@ -100,13 +101,13 @@ def param_shapes(cfg, height: int = 64, width: int = 128):
     if raw is not None:
         try:
             flat = json.loads(raw)
-            return traverse_util.unflatten_dict(
+            return tree.unflatten(
                 {tuple(k.split("/")): jax.ShapeDtypeStruct(tuple(s), np.dtype(t)) for k, (s, t) in flat.items()})
         except (ValueError, TypeError):
             pass  # garbled: trace again and rewrite
     shapes = traced(cfg, height, width)
     flat = {"/".join(k): [list(v.shape), np.dtype(v.dtype).name]
-            for k, v in traverse_util.flatten_dict(shapes).items()}
+            for k, v in tree.flatten(shapes).items()}
     _write(path, json.dumps(flat).encode())
     return shapes
 

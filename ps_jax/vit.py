@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from . import init as initializers
 from . import ops
-from .config import ViTConfig
+from .config import ViTConfig, attention_chunk
 from .layers import Conv, LayerNorm, Linear
 
 
@@ -29,14 +29,6 @@ def interpolate_pos_embed(pos_embed, grid: int, gh: int, gw: int):
     patch = jnp.einsum("pw,owc->opc", mw, patch, precision=ops.HIGHEST)
     patch = patch.reshape(1, gh * gw, c).astype(pos_embed.dtype)
     return jnp.concatenate([cls, patch], axis=1)
-
-
-HEADS_PER_CHUNK = 4  # measured on a 2-core CPU: 4 heads' logits (4 MB at 513 tokens) stay in cache
-
-
-def attention_chunk(n_heads: int) -> int:
-    """Heads per chunk of the attention core: the largest divisor of n_heads <= HEADS_PER_CHUNK."""
-    return max(g for g in range(1, HEADS_PER_CHUNK + 1) if n_heads % g == 0)
 
 
 class Attention(nn.Module):

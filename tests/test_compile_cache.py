@@ -26,15 +26,16 @@ def count(name, **kw):
     events[name] = events.get(name, 0) + 1
 jax.monitoring.register_event_listener(count)
 import ps_jax
-from ps_jax import api, model as model_lib
 traces = dict(forward=0, init=0)  # the model traced for predict, the Flax init traced for the shapes
-def counting(fn, name):
-    def wrapped(*a, **k):
-        traces[name] += 1
-        return fn(*a, **k)
-    return wrapped
-api.forward = counting(api.forward, "forward")
-model_lib.trace_init = counting(model_lib.trace_init, "init")
+if sys.argv[2] == "count":  # importing the model here would hide whether ps_jax needed it
+    from ps_jax import model as model_lib
+    def counting(fn, name):
+        def wrapped(*a, **k):
+            traces[name] += 1
+            return fn(*a, **k)
+        return wrapped
+    model_lib.forward = counting(model_lib.forward, "forward")
+    model_lib.trace_init = counting(model_lib.trace_init, "init")
 model = ps_jax.load_model(sys.argv[1])
 left = np.random.default_rng(0).uniform(0, 255, (64, 128, 3)).astype(np.float32)
 t = time.perf_counter()
@@ -44,7 +45,8 @@ print(json.dumps(dict(seconds=seconds, hits=events.get("/jax/compilation_cache/c
                       misses=events.get("/jax/compilation_cache/cache_misses", 0),
                       cache_dir=jax.config.jax_compilation_cache_dir,
                       max_size=jax.config.jax_compilation_cache_max_size,
-                      disp_sum=float(np.float64(disp).sum()), traces=traces)))
+                      disp_sum=float(np.float64(disp).sum()), traces=traces,
+                      imported=sorted(m for m in ("flax", "ps_jax.model") if m in sys.modules))))
 """
 
 
@@ -55,8 +57,9 @@ def _env(tmp_path, switch):
     return env
 
 
-def _start(tmp_path, switch):
-    return subprocess.Popen([sys.executable, "-c", SCRIPT, str(TINY / "promptstereo_tiny.safetensors")],
+def _start(tmp_path, switch, count=True):
+    return subprocess.Popen([sys.executable, "-c", SCRIPT, str(TINY / "promptstereo_tiny.safetensors"),
+                             "count" if count else "modules"],
                             cwd=ROOT, env=_env(tmp_path, switch), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -86,9 +89,10 @@ def test_second_process_hits_the_cache(tmp_path):
     written = {p.name: p.read_bytes() for p in traces.iterdir()}
     assert sorted(n.split("-")[0] for n in written) == ["predict", "shapes"], written.keys()
     assert all(r["traces"]["forward"] >= 1 and r["traces"]["init"] >= 1 for r in first), first
-    second = _finish(_start(tmp_path, "1"))
+    second = _finish(_start(tmp_path, "1", count=False))
     assert second["hits"] >= 1 and second["misses"] == 0, second
-    assert second["traces"] == {"forward": 0, "init": 0}, second  # shapes and program read back
+    # shapes and program read back: the model code (and Flax) is never even imported
+    assert second["imported"] == [], second
     assert _entries(cache) == entries  # nothing new compiled, nothing rewritten
     assert {p.name: p.read_bytes() for p in traces.iterdir()} == written
     assert second["disp_sum"] == first[0]["disp_sum"] == first[1]["disp_sum"]
