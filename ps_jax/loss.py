@@ -1,4 +1,5 @@
-"""The original training loss and metrics (util/loss.py::sequence_loss), and a
+"""The original training loss and metrics (util/loss.py::sequence_loss), a
+scale-and-shift-invariant loss for the mono head's relative depth, and a
 self-supervised photometric loss for test-time adaptation."""
 from __future__ import annotations
 
@@ -39,6 +40,31 @@ def sequence_loss(init_disp_up, preds, gt, valid, max_disp=192):
     for t in (1, 3, 5):
         metrics[f"{t}px"] = _masked_mean((epe < t).astype(jnp.float32), m)
     return loss, {"terms": jnp.stack(terms), **metrics}
+
+
+def _masked_normalize(x, m, eps=1e-6):
+    """Per image of `[B,h,w]`: (x - median) / mean |x - median| over the pixels where
+    m > 0 (the structure cue's median/MAD normalisation restricted to the mask)."""
+    flat = jnp.where(m > 0, x, jnp.nan).reshape(x.shape[0], -1)
+    med = jnp.nan_to_num(jnp.nanquantile(flat, 0.5, axis=1))  # an image with no valid pixel: 0
+    mad = jnp.nan_to_num(jnp.nanmean(jnp.abs(flat - med[:, None]), axis=1), nan=1.0)
+    return (x - med[:, None, None]) / jnp.maximum(mad, eps)[:, None, None]
+
+
+def relative_depth_loss(mono, gt, valid, max_disp=192):
+    """Scale-and-shift-invariant L1 of a relative inverse depth against ground-truth
+    disparity (the loss family Depth Anything trains its relative depth with).
+
+    mono `[B,h,w]` (the mono head's depth, 1/s of the ground truth's size), gt/valid
+    `[B,H,W]` full-res px. The ground truth is read at the centre of each s x s cell;
+    both maps are normalised per image by median and mean absolute deviation over the
+    evaluation mask, so any a * gt + b with a > 0 scores 0. Returns the mean |difference|
+    over the masked pixels of the batch."""
+    s = gt.shape[1] // mono.shape[1]
+    cell = lambda x: x[:, s // 2::s, s // 2::s][:, :mono.shape[1], :mono.shape[2]]
+    m = cell(eval_mask(gt, valid, max_disp).astype(jnp.float32))
+    mono = ops.at_least_f32(mono)
+    return _masked_mean(jnp.abs(_masked_normalize(mono, m) - _masked_normalize(cell(gt), m)), m)
 
 
 def photometric_loss(disp, left, right, smooth=0.02):

@@ -208,8 +208,9 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool 
     Test mode returns {"disp": `[B,H,W]` full-res px, "disp_iters": `[iters,B,h,w]`,
     "delta_iters", "mask_last"}; with `tol` (inference only) the loop stops per image
     once its mean |delta| (full-res px) is below tol and returns "iters_used" `[B]`
-    instead of the per-iteration arrays. Training mode adds "init_disp_up" `[B,H,W]`
-    and "disp_up_iters" `[iters,B,H,W]`. `stop_disp_grad` reproduces the original's
+    instead of the per-iteration arrays. Training mode adds "init_disp_up" `[B,H,W]`,
+    "disp_up_iters" `[iters,B,H,W]` and the mono head's relative depth "mono_depth"
+    `[B,H/4,W/4]`. `stop_disp_grad` reproduces the original's
     detach of the disparity at the top of every iteration; False backpropagates
     through all iterations. `intermediates` adds "stages": every named stage of the
     initial stage and iteration 0's internals under the reference's names.
@@ -224,7 +225,8 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool 
     out = {k: r[k] for k in ("disp_iters", "delta_iters", "iters_used") if k in r}
     out["disp_last"] = r["disp_last"]  # `[B,h,w]` 1/4-res px, where each image stopped
     if train:
-        out.update(init_disp_up=e["init_disp_up"], disp_up_iters=r["disp_up_iters"], disp=r["disp_up_iters"][-1])
+        out.update(init_disp_up=e["init_disp_up"], disp_up_iters=r["disp_up_iters"], disp=r["disp_up_iters"][-1],
+                   mono_depth=e["mono_depth"])
     else:
         out.update(disp=convex_upsample(r["disp_last"], r["mask_last"]), mask_last=r["mask_last"])
     if intermediates:

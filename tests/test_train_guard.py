@@ -79,7 +79,7 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-large, tiny-synthetic, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-synthetic, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
@@ -115,6 +115,27 @@ def test_help_lists_the_fields_and_overrides_parse():
     assert tc.roots == {"sceneflow": "/d/SF"} and tc.crop == (64, 128) and tc.lr == 1e-3
     assert tc.export is None and tc.stop_disp_grad is False and tc.remat is True and tc.tensorboard is False
     assert tc.ckpt_dir == "runs/sceneflow/checkpoints"  # {name} filled in
+
+
+@pytest.mark.parametrize("change,message", [
+    (dict(mono_loss=0.1, detach_backbone=True), "--mono_loss needs --detach_backbone False"),
+    (dict(mono_loss=0.1, detach_backbone=False, freeze=("fnet/mono_head",)), "--freeze holds fnet/mono_head"),
+    (dict(mono_loss=0.1, detach_backbone=False, freeze=("fnet",)), "--freeze holds fnet/mono_head"),
+    (dict(mono_loss=-1.0, detach_backbone=False), "finite weight >= 0"),
+    (dict(mono_loss=float("nan"), detach_backbone=False), "finite weight >= 0"),
+])
+def test_a_mono_loss_the_head_cannot_learn_from_is_refused(change, message):
+    import dataclasses
+
+    from train.configs.tiny_real_backbone import CONFIG
+    from train.train import RunError, check_mono_loss, run
+
+    tc = dataclasses.replace(CONFIG, **change)
+    with pytest.raises(RunError, match=re.escape(message)) as e:
+        run(tc)  # refused before any folder, data or compile
+    assert e.value.code == 2
+    check_mono_loss(dataclasses.replace(CONFIG, mono_loss=0.1))  # the backbone recipe trains the mono head
+    check_mono_loss(dataclasses.replace(CONFIG, detach_backbone=True))  # no mono loss: nothing to check
 
 
 def test_config_changes_name_each_field():

@@ -199,6 +199,38 @@ def test_attached_backbone_gradless_are_the_zero_gradients():
     assert len(vit(gradless_paths(cfg.replace(detach_backbone=True), True))) > 100
 
 
+def test_mono_loss_reaches_only_the_backbone_and_adds_its_weighted_term():
+    """``mono_loss``: the relative-depth term's gradient is non-zero on the mono head's
+    depth output and on the ViT, zero on everything the mono depth does not depend on
+    (stereo head, cost volume, refinement), and zero altogether when the backbone is
+    detached (train.py refuses that combination). The step's loss is the original's
+    plus the weighted term."""
+    from conftest import fast_jit
+    from ps_jax.loss import relative_depth_loss
+    from ps_jax.model import forward
+    from train.step import loss_fn
+
+    params, cfg, _, z = _fixture()
+    cfg = cfg.replace(detach_backbone=False, unroll=True)
+    b = _batch(z)
+
+    def mono_term(p, c):
+        out = forward(p, c, b["left"], b["right"], 1, train=True)
+        return relative_depth_loss(out["mono_depth"], b["disp"], b["valid"], 64)
+
+    nonzero = lambda g: {"/".join(k) for k, v in traverse_util.flatten_dict(g).items() if np.any(np.asarray(v))}
+    reached = nonzero(fast_jit(jax.grad(lambda p: mono_term(p, cfg)))(params))
+    assert "fnet/mono_head/scratch/output_conv2_2/kernel" in reached
+    assert any(p.startswith("fnet/pretrained/blocks") for p in reached)
+    assert all(p.startswith(("fnet/pretrained/", "fnet/mono_head/")) for p in reached), sorted(reached)[:5]
+    assert nonzero(fast_jit(jax.grad(lambda p: mono_term(p, cfg.replace(detach_backbone=True))))(params)) == set()
+
+    both = fast_jit(lambda p: (loss_fn(p, cfg, b, 2, max_disp=64), loss_fn(p, cfg, b, 2, max_disp=64, mono_loss=0.5)))
+    (l0, m0), (l1, m1) = both(params)
+    assert "mono" not in m0 and float(m1["mono"]) > 0
+    np.testing.assert_allclose(float(l1), float(l0) + 0.5 * float(m1["mono"]), rtol=1e-6)
+
+
 def test_initial_optimizer_state_is_optax_own():
     """init_state makes AdamW's state on the host (zeros): bitwise what optax's init
     gives, leaf for leaf, for the default freeze and for none."""

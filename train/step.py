@@ -28,7 +28,7 @@ from flax import traverse_util
 
 from ps_jax.config import resolve_unroll
 from ps_jax.init import path_name
-from ps_jax.loss import sequence_loss
+from ps_jax.loss import relative_depth_loss, sequence_loss
 from ps_jax.model import forward
 from train.schedule import one_cycle
 
@@ -56,6 +56,7 @@ class StepConfig:
     stop_disp_grad: bool = True  # the original's detach of the disparity each iteration
     max_disp: int | None = None  # loss mask bound; None = the model's max_disp
     freeze: tuple = ORIGINAL_FREEZE
+    mono_loss: float = 0.0  # weight of relative_depth_loss on the mono head (0: the original's loss)
     unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (config.resolve_unroll)
 
 
@@ -95,13 +96,19 @@ def merge(*trees):
     return traverse_util.unflatten_dict(flat)
 
 
-def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None):
+def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, mono_loss=0.0):
     """Full params + batch {left, right [B,H,W,3] 0..255; disp, valid [B,H,W]} ->
-    (loss [], metrics dict of [] and terms [iters+1])."""
+    (loss [], metrics dict of [] and terms [iters+1]). mono_loss > 0 adds that
+    weight times `relative_depth_loss` of the mono head's depth (metric "mono")."""
     out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
     f32 = lambda x: x.astype(jnp.float32)  # bf16 compute: the loss is taken in float32
     md = cfg.max_disp if max_disp is None else max_disp
-    return sequence_loss(f32(out["init_disp_up"]), f32(out["disp_up_iters"]), batch["disp"], batch["valid"], md)
+    loss, metrics = sequence_loss(f32(out["init_disp_up"]), f32(out["disp_up_iters"]), batch["disp"],
+                                  batch["valid"], md)
+    if mono_loss:
+        mono = relative_depth_loss(f32(out["mono_depth"]), batch["disp"], batch["valid"], md)
+        loss, metrics = loss + mono_loss * mono, dict(metrics, mono=mono)
+    return loss, metrics
 
 
 # Leaves that never receive a gradient, declared from the model definition (and
@@ -219,7 +226,7 @@ def make_step(cfg, sc: StepConfig):
 
     def step(state: TrainState, const, batch):
         def objective(train):
-            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp)
+            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp, sc.mono_loss)
 
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = opt.update(grads, state.opt_state, state.params)

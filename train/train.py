@@ -278,6 +278,18 @@ def _hms(s):
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60:02d}:{s % 60:02d}"
 
 
+def check_mono_loss(tc):
+    """A mono loss the mono head cannot learn from is a usage error, not a silent no-op."""
+    from train.step import _matches
+
+    if not (math.isfinite(tc.mono_loss) and tc.mono_loss >= 0):
+        raise RunError(EX_USAGE, f"--mono_loss must be a finite weight >= 0, got {tc.mono_loss}")
+    if tc.mono_loss and tc.detach_backbone:
+        raise RunError(EX_USAGE, "--mono_loss needs --detach_backbone False: the detached mono head gets no gradient")
+    if tc.mono_loss and any(_matches(p, tc.freeze) for p in ("fnet/mono_head/scratch/output_conv2_0/kernel",)):
+        raise RunError(EX_USAGE, "--mono_loss needs the mono head trained, but --freeze holds fnet/mono_head")
+
+
 def run(tc):
     """Train (or resume) according to ``tc``; returns the final metrics dict.
 
@@ -290,6 +302,7 @@ def run(tc):
     from train.checkpoints import EX_PREEMPTED, Checkpointer, NoReadableCheckpoint, NonFiniteState, StopFlag
     from train.step import StepConfig, init_state, make_step, merge, nonfinite_leaves
 
+    check_mono_loss(tc)
     parallel.maybe_initialize(tc.distributed)
     ckpt = Checkpointer(tc.ckpt_dir, tc.keep, tc.best_metric if (tc.val_sets or tc.val_synthetic) else None)
     stop = StopFlag(on_exit=ckpt.wait)
@@ -307,7 +320,8 @@ def run(tc):
     if tc.max_disp is not None:
         mcfg = mcfg.replace(max_disp=int(tc.max_disp))
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,
-                    clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze))
+                    clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze),
+                    mono_loss=tc.mono_loss)
     state, const = init_state(build_params(tc, mcfg), mcfg, sc, tc.seed)
     mesh = parallel.make_mesh(tc.num_devices)
     step_fn, state_sh, const_sh = parallel.compile_step(make_step(mcfg, sc), mesh, state, const, tc.fsdp_min_size)

@@ -41,6 +41,7 @@ class TrainConfig:
     clip: float = 1.0  # gradient-norm clip (torch's clip_grad_norm_)
     train_iters: int = 16  # refinement iterations in the training forward
     stop_disp_grad: bool = True  # detach the disparity at each iteration (the original); False: through all
+    mono_loss: float = 0.0  # weight of a scale/shift-invariant loss on the mono head's depth (0: the original); needs detach_backbone False
     seed: int = 666  # initial weights, data order and augmentation
     max_nonfinite_steps: int = 5  # non-finite steps are skipped; this many in a row stop the run (exit 3)
     # parallelism
