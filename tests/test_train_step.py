@@ -179,6 +179,7 @@ def test_declared_gradless_match_the_original():
     assert any(p.startswith("fnet/mono_head/") for p in gradless_paths(cfg, True))
 
 
+@pytest.mark.slow  # compiles the training forward's gradient
 def test_attached_backbone_gradless_are_the_zero_gradients():
     """With ``detach_backbone=False`` the loss reaches DINOv2 and the mono head: the
     leaves with an all-zero gradient are exactly the declared gradless ones
@@ -199,6 +200,7 @@ def test_attached_backbone_gradless_are_the_zero_gradients():
     assert len(vit(gradless_paths(cfg.replace(detach_backbone=True), True))) > 100
 
 
+@pytest.mark.slow  # compiles the training forward's gradient
 def test_mono_loss_reaches_only_the_backbone_and_adds_its_weighted_term():
     """``mono_loss``: the relative-depth term's gradient is non-zero on the mono head's
     depth output and on the ViT, zero on everything the mono depth does not depend on
