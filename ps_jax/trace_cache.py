@@ -103,8 +103,8 @@ def param_shapes(cfg, height: int = 64, width: int = 128):
             flat = json.loads(raw)
             return tree.unflatten(
                 {tuple(k.split("/")): jax.ShapeDtypeStruct(tuple(s), np.dtype(t)) for k, (s, t) in flat.items()})
-        except (ValueError, TypeError):
-            pass  # garbled: trace again and rewrite
+        except (ValueError, TypeError, AttributeError):
+            pass  # garbled (or valid JSON of another shape): trace again and rewrite
     shapes = traced(cfg, height, width)
     flat = {"/".join(k): [list(v.shape), np.dtype(v.dtype).name]
             for k, v in tree.flatten(shapes).items()}
@@ -112,8 +112,8 @@ def param_shapes(cfg, height: int = 64, width: int = 128):
     return shapes
 
 
-def _avals(tree):
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
+def _avals(params):
+    leaves, treedef = jax.tree_util.tree_flatten(params)
     return treedef, tuple((tuple(np.shape(x)), np.dtype(x.dtype).name) for x in leaves)
 
 

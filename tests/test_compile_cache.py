@@ -141,3 +141,22 @@ def test_user_setting_wins(tmp_path, monkeypatch):
     assert not (tmp_path / "xdg").exists()
     assert compile_cache.enable_compilation_cache(False) is None
     assert jax.config.jax_compilation_cache_dir is None
+
+
+@pytest.mark.parametrize("bad", [b"\x00garbled", b"[]", b'{"a": 1}',
+                                 b'{"a/b": [[1], "float32"], "a": [[1], "float32"]}'])
+def test_a_shapes_entry_of_another_shape_is_traced_again(tmp_path, monkeypatch, bad):
+    """Valid JSON that is not a shapes map (a list, a bare number, a leaf that is also a
+    node) counts as garbled: the shapes are traced again and the entry rewritten."""
+    from ps_jax import get_config
+
+    monkeypatch.setattr(trace_cache, "folder", lambda: tmp_path)
+    cfg = get_config("tiny")
+    good = trace_cache.param_shapes(cfg)
+    (entry,) = tmp_path.glob("shapes-*.json")
+    written = entry.read_bytes()
+    entry.write_bytes(bad)
+    again = trace_cache.param_shapes(cfg)
+    assert jax.tree_util.tree_structure(again) == jax.tree_util.tree_structure(good)
+    assert jax.tree_util.tree_leaves(again) == jax.tree_util.tree_leaves(good)
+    assert entry.read_bytes() == written
