@@ -15,8 +15,8 @@ from . import compile_cache, convert, memory, trace_cache
 from .config import PromptStereoConfig, get_config
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
-DEFAULT_WEIGHTS = "ps_jax_tiny_real_backbone.safetensors"
-# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real_backbone.py)
+DEFAULT_WEIGHTS = "ps_jax_tiny_real_backbone2.safetensors"
+# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real_backbone2.py)
 DEFAULT_WEIGHTS_MAX_DISP = 128
 
 

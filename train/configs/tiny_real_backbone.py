@@ -7,8 +7,9 @@ the rest is tiny-real-large's recipe (192x384 crops of 240x480 scenes, up to 90 
 
 Starts from the tiny-real-large weights (train/init/ps_jax_tiny_real_large.safetensors);
 checkpoints are chosen on the same held-out synthetic pairs (val/mean_epe), never on a
-real pair. The shipped default weights (ps_jax/weights/ps_jax_tiny_real_backbone.safetensors)
-are this run's final step, 640 (held-out 1.48 px / 8.6 % against the start's 1.72 / 9.2).
+real pair. Its final step, 640 (held-out 1.48 px / 8.6 % against the start's 1.72 / 9.2),
+was the shipped default until tiny-real-backbone2 continued it
+(train/init/ps_jax_tiny_real_backbone.safetensors).
 
     python train/train.py --config tiny-real-backbone
 """
