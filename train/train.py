@@ -286,7 +286,7 @@ def check_mono_loss(tc):
         raise RunError(EX_USAGE, f"--mono_loss must be a finite weight >= 0, got {tc.mono_loss}")
     if tc.mono_loss and tc.detach_backbone:
         raise RunError(EX_USAGE, "--mono_loss needs --detach_backbone False: the detached mono head gets no gradient")
-    if tc.mono_loss and any(_matches(p, tc.freeze) for p in ("fnet/mono_head/scratch/output_conv2_0/kernel",)):
+    if tc.mono_loss and _matches("fnet/mono_head/scratch/output_conv2_2/kernel", tc.freeze):  # the depth's last conv
         raise RunError(EX_USAGE, "--mono_loss needs the mono head trained, but --freeze holds fnet/mono_head")
 
 
