@@ -123,6 +123,7 @@ def test_help_lists_the_fields_and_overrides_parse():
     (dict(mono_loss=0.1, detach_backbone=False, freeze=("fnet",)), "--freeze holds fnet/mono_head"),
     (dict(mono_loss=-1.0, detach_backbone=False), "finite weight >= 0"),
     (dict(mono_loss=float("nan"), detach_backbone=False), "finite weight >= 0"),
+    (dict(mono_loss=0.1, detach_backbone=False, mono_bias=float("inf")), "--mono_bias must be finite"),
 ])
 def test_a_mono_loss_the_head_cannot_learn_from_is_refused(change, message):
     import dataclasses
@@ -136,6 +137,38 @@ def test_a_mono_loss_the_head_cannot_learn_from_is_refused(change, message):
     assert e.value.code == 2
     check_mono_loss(dataclasses.replace(CONFIG, mono_loss=0.1))  # the backbone recipe trains the mono head
     check_mono_loss(dataclasses.replace(CONFIG, detach_backbone=True))  # no mono loss: nothing to check
+
+
+def test_a_dead_mono_head_stops_the_first_step():
+    """The step reports the share of live mono-depth pixels; 0 with a mono loss stops
+    the run (exit 2, before any save) and names --mono_bias."""
+    import dataclasses
+
+    from train.configs.tiny_real_backbone import CONFIG
+    from train.train import RunError, check_mono_live
+
+    tc = dataclasses.replace(CONFIG, mono_loss=0.5)
+    with pytest.raises(RunError, match=r"step 1: the mono head's depth is 0 on every pixel.*--mono_bias 1") as e:
+        check_mono_live(tc, 1, {"loss": 3.0, "mono": 1.0, "mono_live": 0.0})
+    assert e.value.code == 2
+    check_mono_live(tc, 1, {"mono": 0.8, "mono_live": 0.01})  # one live pixel is a gradient
+    check_mono_live(CONFIG, 1, {"loss": 3.0})  # no mono loss: nothing to check
+
+
+def test_set_mono_bias_changes_that_leaf_only():
+    from ps_jax import get_config
+    from ps_jax.model import init_params
+    from ps_jax.tree import flatten
+    from train.train import RunError, set_mono_bias
+
+    params = init_params(get_config("tiny"), 0)
+    before, after = flatten(params), flatten(set_mono_bias(params, 1.0))
+    key = ("fnet", "mono_head", "scratch", "output_conv2_2", "bias")
+    assert set(before) == set(after)
+    np.testing.assert_array_equal(after[key], np.ones_like(before[key]))
+    assert all(np.array_equal(before[k], after[k]) for k in before if k != key)
+    with pytest.raises(RunError, match="no fnet/mono_head/scratch/output_conv2_2/bias"):
+        set_mono_bias({"fnet": {}}, 1.0)
 
 
 def test_config_changes_name_each_field():

@@ -211,6 +211,7 @@ def test_mono_loss_reaches_only_the_backbone_and_adds_its_weighted_term():
     from ps_jax.loss import relative_depth_loss
     from ps_jax.model import forward
     from train.step import loss_fn
+    from train.train import set_mono_bias
 
     params, cfg, _, z = _fixture()
     cfg = cfg.replace(detach_backbone=False, unroll=True)
@@ -221,7 +222,8 @@ def test_mono_loss_reaches_only_the_backbone_and_adds_its_weighted_term():
         return relative_depth_loss(out["mono_depth"], b["disp"], b["valid"], 64)
 
     nonzero = lambda g: {"/".join(k) for k, v in traverse_util.flatten_dict(g).items() if np.any(np.asarray(v))}
-    reached = nonzero(fast_jit(jax.grad(lambda p: mono_term(p, cfg)))(params))
+    grad = fast_jit(jax.grad(lambda p: mono_term(p, cfg)))
+    reached = nonzero(grad(params))
     assert "fnet/mono_head/scratch/output_conv2_2/kernel" in reached
     assert any(p.startswith("fnet/pretrained/blocks") for p in reached)
     assert all(p.startswith(("fnet/pretrained/", "fnet/mono_head/")) for p in reached), sorted(reached)[:5]
@@ -231,6 +233,32 @@ def test_mono_loss_reaches_only_the_backbone_and_adds_its_weighted_term():
     (l0, m0), (l1, m1) = both(params)
     assert "mono" not in m0 and float(m1["mono"]) > 0
     np.testing.assert_allclose(float(l1), float(l0) + 0.5 * float(m1["mono"]), rtol=1e-6)
+    assert 0 < float(m1["mono_live"]) <= 1
+
+    # a dead final ReLU (what the tiny preset's random init gives): depth 0 everywhere, no
+    # gradient, reported as mono_live 0; set_mono_bias revives it
+    dead = set_mono_bias(params, -100.0)
+    assert nonzero(grad(dead)) == set()
+    assert float(both(dead)[1][1]["mono_live"]) == 0.0
+    revived = set_mono_bias(dead, 1.0)
+    assert "fnet/mono_head/scratch/output_conv2_2/kernel" in nonzero(grad(revived))
+    assert float(both(revived)[1][1]["mono_live"]) > 0
+
+
+def test_step_reports_the_mono_metrics_with_a_mono_loss():
+    """make_step passes the mono term and its live share on to the log (the runner's
+    dead-head check reads mono_live), and only when the loss has them. Traced, not run."""
+    from train.step import StepConfig, init_state, make_step
+
+    params, cfg, _, z = _fixture()
+    cfg = cfg.replace(detach_backbone=False)
+    b = _batch(z)
+    for w, want in ((0.0, set()), (0.5, {"mono", "mono_live"})):
+        sc = StepConfig(freeze=(), iters=1, mono_loss=w)
+        state, const = init_state(params, cfg, sc)
+        _, metrics = jax.eval_shape(make_step(cfg, sc), state, const, b)
+        assert {"mono", "mono_live"} & set(metrics) == want
+        assert {"loss", "epe", "finite", "grad_norm"} <= set(metrics)
 
 
 def test_initial_optimizer_state_is_optax_own():

@@ -99,7 +99,8 @@ def merge(*trees):
 def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, mono_loss=0.0):
     """Full params + batch {left, right [B,H,W,3] 0..255; disp, valid [B,H,W]} ->
     (loss [], metrics dict of [] and terms [iters+1]). mono_loss > 0 adds that
-    weight times `relative_depth_loss` of the mono head's depth (metric "mono")."""
+    weight times `relative_depth_loss` of the mono head's depth (metric "mono") and
+    reports the share of its pixels above 0 ("mono_live")."""
     out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
     f32 = lambda x: x.astype(jnp.float32)  # bf16 compute: the loss is taken in float32
     md = cfg.max_disp if max_disp is None else max_disp
@@ -107,7 +108,8 @@ def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, mono_
                                   batch["valid"], md)
     if mono_loss:
         mono = relative_depth_loss(f32(out["mono_depth"]), batch["disp"], batch["valid"], md)
-        loss, metrics = loss + mono_loss * mono, dict(metrics, mono=mono)
+        live = jnp.mean((out["mono_depth"] > 0).astype(jnp.float32))  # 0: a dead final ReLU, no gradient
+        loss, metrics = loss + mono_loss * mono, dict(metrics, mono=mono, mono_live=live)
     return loss, metrics
 
 
@@ -238,7 +240,7 @@ def make_step(cfg, sc: StepConfig):
         opt_state = jax.tree_util.tree_map(keep, opt_state, state.opt_state)
         metrics = {"loss": loss, "lr": sched(state.step), "grad_norm": grad_norm, "finite": finite,
                    "epe": aux["epe"], "1px": aux["1px"], "3px": aux["3px"], "5px": aux["5px"],
-                   "terms": aux["terms"]}
+                   "terms": aux["terms"], **{k: aux[k] for k in ("mono", "mono_live") if k in aux}}
         rng = jax.random.key_data(jax.random.split(jax.random.wrap_key_data(state.rng))[0])
         return TrainState(state.step + 1, params, opt_state, rng), metrics
 

@@ -165,6 +165,21 @@ def build_params(tc, mcfg):
     return params
 
 
+def set_mono_bias(params, bias):
+    """params with the mono head's last bias (its depth's pre-ReLU offset) set to `bias`.
+    A head whose final ReLU is dead (depth 0 everywhere: the tiny preset's random init
+    does this) gives the structure cue and the fusion nothing and gets no gradient; a
+    positive offset revives it without changing what its weights compute otherwise."""
+    from ps_jax.tree import flatten, unflatten
+
+    flat = flatten(params)
+    key = ("fnet", "mono_head", "scratch", "output_conv2_2", "bias")
+    if key not in flat:
+        raise RunError(EX_USAGE, "--mono_bias: the model has no " + "/".join(key))
+    flat[key] = np.full(np.shape(flat[key]), bias, np.asarray(flat[key]).dtype)
+    return unflatten(flat)
+
+
 def build_loader(tc, step):
     from train.data.augment import Augmentor
     from train.data.loader import Loader
@@ -284,10 +299,21 @@ def check_mono_loss(tc):
 
     if not (math.isfinite(tc.mono_loss) and tc.mono_loss >= 0):
         raise RunError(EX_USAGE, f"--mono_loss must be a finite weight >= 0, got {tc.mono_loss}")
+    if tc.mono_bias is not None and not math.isfinite(tc.mono_bias):
+        raise RunError(EX_USAGE, f"--mono_bias must be finite, got {tc.mono_bias}")
     if tc.mono_loss and tc.detach_backbone:
         raise RunError(EX_USAGE, "--mono_loss needs --detach_backbone False: the detached mono head gets no gradient")
     if tc.mono_loss and _matches("fnet/mono_head/scratch/output_conv2_2/kernel", tc.freeze):  # the depth's last conv
         raise RunError(EX_USAGE, "--mono_loss needs the mono head trained, but --freeze holds fnet/mono_head")
+
+
+def check_mono_live(tc, step, metrics):
+    """A mono loss on a head whose depth is 0 on every pixel (its final ReLU dead) trains
+    nothing: stop at the first step, before anything is saved, and name the remedy."""
+    if tc.mono_loss and metrics.get("mono_live", 1.0) == 0.0:
+        raise RunError(EX_USAGE, f"step {step}: the mono head's depth is 0 on every pixel (its final ReLU is dead), "
+                                 "so --mono_loss has no gradient to give it; pass --mono_bias 1 to revive it "
+                                 "(nothing saved)")
 
 
 def run(tc):
@@ -322,7 +348,10 @@ def run(tc):
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,
                     clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze),
                     mono_loss=tc.mono_loss)
-    state, const = init_state(build_params(tc, mcfg), mcfg, sc, tc.seed)
+    params = build_params(tc, mcfg)
+    if tc.mono_bias is not None:
+        params = set_mono_bias(params, tc.mono_bias)
+    state, const = init_state(params, mcfg, sc, tc.seed)
     mesh = parallel.make_mesh(tc.num_devices)
     step_fn, state_sh, const_sh = parallel.compile_step(make_step(mcfg, sc), mesh, state, const, tc.fsdp_min_size)
     try:
@@ -358,6 +387,8 @@ def run(tc):
             stop.stepped(step)
             metrics = {k: float(v) for k, v in jax.device_get(m).items() if np.ndim(v) == 0}
             logger.log(step, metrics)
+            if step == start + 1:
+                check_mono_live(tc, step, metrics)
             if metrics["finite"] < 0.5:  # the step kept the previous params and optimizer state
                 in_a_row, skipped = in_a_row + 1, skipped + 1
                 print(f"step {step}: non-finite loss {metrics['loss']} / grad norm {metrics['grad_norm']}: "
