@@ -29,7 +29,7 @@ import jax, numpy as np
 events, durs = {}, {}
 jax.monitoring.register_event_listener(lambda n, **k: events.__setitem__(n, events.get(n, 0) + 1))
 jax.monitoring.register_event_duration_secs_listener(lambda n, d, **k: durs.__setitem__(n, durs.get(n, 0.0) + d))
-import ps_jax
+import ps_jax, ps_jax.xla_options
 t1 = time.perf_counter()
 model = ps_jax.load_model(sys.argv[1] or None)
 t2 = time.perf_counter()
@@ -46,6 +46,7 @@ print(json.dumps(dict(import_s=round(t1 - t0, 3), load_s=round(t2 - t1, 3), firs
                       cache_hits=events.get("/jax/compilation_cache/cache_hits", 0),
                       cache_misses=events.get("/jax/compilation_cache/cache_misses", 0),
                       flax_imported="flax" in sys.modules,
+                      xla_options=dict(ps_jax.xla_options.compiler_options(model.config)),
                       durations={k: round(v, 3) for k, v in durs.items() if v > 0.05})))
 """
 

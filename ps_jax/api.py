@@ -28,8 +28,7 @@ def pad_amounts(h: int, w: int, multiple: int = 32):
     return (ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _predict(params, left, right, iters, tol, cfg: PromptStereoConfig):
+def _predict_fn(params, left, right, iters, tol, cfg: PromptStereoConfig):
     """left/right `[B,H,W,3]` float32 RGB 0..255, H and W multiples of 32 (padded on
     the host, so every raw size that pads to one shape shares this executable);
     iters int32 and tol float32 are traced (a new count or tolerance does not
@@ -39,6 +38,24 @@ def _predict(params, left, right, iters, tol, cfg: PromptStereoConfig):
 
     out = forward(params, cfg, left, right, iters, tol=tol)
     return out["disp"].astype(jnp.float32), out["iters_used"]
+
+
+_predict = jax.jit(_predict_fn, static_argnames=("cfg",))
+
+
+@functools.lru_cache(maxsize=None)
+def _predict_with(options: tuple):
+    """`_predict` compiled with XLA options ((name, value), ...); () is `_predict`."""
+    if not options:
+        return _predict
+    return jax.jit(_predict_fn, static_argnames=("cfg",), compiler_options=dict(options))
+
+
+def predict_jit(cfg: PromptStereoConfig):
+    """The jitted `_predict` that `cfg` runs with (`xla_options.compiler_options`)."""
+    from . import xla_options
+
+    return _predict_with(xla_options.compiler_options(cfg))
 
 
 def pad_images(x: np.ndarray, multiple: int = 32):

@@ -32,7 +32,7 @@ from typing import Callable, Optional
 import jax
 import numpy as np
 
-from . import compile_cache, fileio, tree
+from . import compile_cache, fileio, tree, xla_options
 
 
 def folder() -> Optional[Path]:
@@ -121,16 +121,17 @@ def predict_program(cfg, params, left) -> Callable:
     """The inference for `api._predict`'s arguments `(params, left, right, iters
     int32, tol float32)`: when the trace cache is on, the exported program compiled
     ahead of the call (loaded from the compilation cache when it holds it), else
-    `api._predict` itself."""
+    `api._predict` itself; both compiled with `xla_options.compiler_options(cfg)`."""
     if folder() is None:
-        from .api import _predict
-        return functools.partial(_predict, cfg=cfg)
+        from .api import predict_jit
+        return functools.partial(predict_jit(cfg), cfg=cfg)
     treedef, avals = _avals(params)
-    return _exported_program(cfg, treedef, avals, tuple(left.shape), np.dtype(left.dtype).name)
+    return _exported_program(cfg, treedef, avals, tuple(left.shape), np.dtype(left.dtype).name,
+                             xla_options.compiler_options(cfg))
 
 
 @functools.lru_cache(maxsize=32)
-def _exported_program(cfg, treedef, avals, shape, dtype) -> Callable:
+def _exported_program(cfg, treedef, avals, shape, dtype, options=()) -> Callable:
     from .api import _predict
 
     path = folder() / f"predict-{key('predict', cfg=dataclasses.asdict(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
@@ -147,7 +148,9 @@ def _exported_program(cfg, treedef, avals, shape, dtype) -> Callable:
     if exported is None:
         exported = jax.export.export(jax.jit(functools.partial(_predict, cfg=cfg)))(*args)
         _write(path, bytes(exported.serialize()))
-    compiled = jax.jit(exported.call).lower(*args).compile()
+    # the exported program does not depend on XLA's options; the compiled one (and its
+    # compilation-cache key) does
+    compiled = jax.jit(exported.call).lower(*args).compile(compiler_options=dict(options) or None)
     _release_free_memory()
     return compiled
 

@@ -44,11 +44,12 @@ def test_pad_images_matches_in_graph_edge_padding():
 def test_one_compile_per_padded_shape(model):
     """Raw sizes 69x121 and 90x100 (both padded to 96x128), uint8, float32 and float64
     inputs all run one executable; the disparity equals the former in-graph padding."""
-    before = api._predict._cache_size()
+    jitted = api.predict_jit(model.config)  # the program this config runs (its XLA options)
+    before = jitted._cache_size()
     left, right = _pair(69, 121)
     d_f64 = model.predict(left, right, iters=ITERS)
     # 0 where another test in this process already ran this model at 96x128
-    first = api._predict._cache_size()
+    first = jitted._cache_size()
     assert first - before in (0, 1)
     d_u8 = model.predict(left.round().astype(np.uint8), right.round().astype(np.uint8), iters=ITERS)
     d_f32 = model.predict(left.astype(np.float32), right.astype(np.float32), iters=ITERS)
@@ -56,7 +57,7 @@ def test_one_compile_per_padded_shape(model):
     # the iteration count and the tolerance are traced: no new compile either
     model.predict(left, right, iters=ITERS + 2)
     model.predict(left, right, iters=ITERS, tol=0.5)
-    assert api._predict._cache_size() == first  # every call after the first reused its executable
+    assert jitted._cache_size() == first  # every call after the first reused its executable
     assert d_f64.shape == d_u8.shape == (69, 121) and other.shape == (90, 100)
     assert d_f64.dtype == np.float32 and np.all(np.isfinite(d_f64))
     np.testing.assert_array_equal(d_f64, d_f32)  # float64 in is cast to float32 before the call

@@ -71,7 +71,8 @@ def test_memory_estimate_against_xla(tiny_params):
     m = ps_jax.Model(params, cfg)
     shapes = jax.eval_shape(lambda: params)
     x = jax.ShapeDtypeStruct((1, 64, 128, 3), np.float32)
-    mem = api._predict.lower(shapes, x, x, np.int32(1), np.float32(-1), cfg=cfg).compile().memory_analysis()
+    lowered = api.predict_jit(cfg).lower(shapes, x, x, np.int32(1), np.float32(-1), cfg=cfg)
+    mem = lowered.compile().memory_analysis()  # the program predict runs, with its XLA options
     xla = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
     est = memory.estimate_bytes(cfg, 1, 64, 128, m.param_bytes())
     assert 0.9 < est / xla < 1.1, (est, xla)

@@ -23,3 +23,5 @@ def test_second_process_row_reads_the_caches():
         parts = row["import_s"] + row["load_s"] + row["first_predict_s"]
         assert row["to_first_disparity_s"] == pytest.approx(parts, abs=0.01)
     assert second["to_first_disparity_s"] < first["to_first_disparity_s"]  # loading beats compiling
+    if "ynn_fusion" not in subprocess_env().get("XLA_FLAGS", ""):  # the tiny model's own choice
+        assert first["xla_options"] == second["xla_options"] == {"xla_cpu_experimental_ynn_fusion_type": ""}
