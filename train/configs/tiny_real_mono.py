@@ -14,6 +14,11 @@ the previous default); same data, crops, iterations and schedule; seed 800 (held
 seed 801). Checkpoints are chosen on those held-out synthetic pairs (val/mean_epe), never
 on a real pair.
 
+Outcome (not shipped): held-out 1.69 px / 8.2 % at step 640 against the start's
+1.66 / 7.6 (best EPE 1.63 at step 320, Bad-2 11.1 %), and 2.17 / 10.8 against 1.45 / 9.1
+on tiny-real-backbone2's held-out pairs; the head's relative-depth loss there ends at
+1.23, worse than a constant's 1.0. These scenes give depth no monocular cue to learn.
+
     python train/train.py --config tiny-real-mono
 """
 
