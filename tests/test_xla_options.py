@@ -2,7 +2,6 @@
 which, a user's XLA_FLAGS winning, and the chosen program computing the original's
 disparities (tiny golden case, 32 iterations, within the parity bound)."""
 import numpy as np
-import pytest
 
 from conftest import nhwc
 from ps_jax import api, get_config, xla_options
@@ -34,8 +33,7 @@ def test_the_chosen_program_has_no_ynnpack_fusion_and_the_original_disparity(tin
     z = golden("case_64x128_b1")
     left, right = (np.asarray(nhwc(z[k]), np.float32) for k in ("left", "right"))
     args = (params, left, right, np.int32(32), np.float32(-1))
-    if xla_options.compiler_options(cfg, "cpu") == ():
-        pytest.fail(f"the golden tiny config (features={cfg.features}) should compile without YNNPACK")
+    assert xla_options.compiler_options(cfg, "cpu") != (), f"features={cfg.features}: YNNPACK expected off"
     chosen = api.predict_jit(cfg).lower(*args, cfg=cfg).compile()
     default = api._predict.lower(*args, cfg=cfg).compile()
     assert "__ynn_fusion" in default.as_text()  # XLA's default hands convolutions to YNNPACK

@@ -165,6 +165,9 @@ def build_params(tc, mcfg):
     return params
 
 
+MONO_DEPTH_CONV = "fnet/mono_head/scratch/output_conv2_2"  # the mono head's last conv, before its final ReLU
+
+
 def set_mono_bias(params, bias):
     """params with the mono head's last bias (its depth's pre-ReLU offset) set to `bias`.
     A head whose final ReLU is dead (depth 0 everywhere: the tiny preset's random init
@@ -173,9 +176,9 @@ def set_mono_bias(params, bias):
     from ps_jax.tree import flatten, unflatten
 
     flat = flatten(params)
-    key = ("fnet", "mono_head", "scratch", "output_conv2_2", "bias")
+    key = tuple(f"{MONO_DEPTH_CONV}/bias".split("/"))
     if key not in flat:
-        raise RunError(EX_USAGE, "--mono_bias: the model has no " + "/".join(key))
+        raise RunError(EX_USAGE, f"--mono_bias: the model has no {MONO_DEPTH_CONV}/bias")
     flat[key] = np.full(np.shape(flat[key]), bias, np.asarray(flat[key]).dtype)
     return unflatten(flat)
 
@@ -303,7 +306,7 @@ def check_mono_loss(tc):
         raise RunError(EX_USAGE, f"--mono_bias must be finite, got {tc.mono_bias}")
     if tc.mono_loss and tc.detach_backbone:
         raise RunError(EX_USAGE, "--mono_loss needs --detach_backbone False: the detached mono head gets no gradient")
-    if tc.mono_loss and _matches("fnet/mono_head/scratch/output_conv2_2/kernel", tc.freeze):  # the depth's last conv
+    if tc.mono_loss and _matches(f"{MONO_DEPTH_CONV}/kernel", tc.freeze):
         raise RunError(EX_USAGE, "--mono_loss needs the mono head trained, but --freeze holds fnet/mono_head")
 
 

@@ -5,7 +5,7 @@ The tiny preset has no pretrained Depth Anything V2, and its random init leaves 
 head's final ReLU dead: its depth is 0 on every pixel (pre-activation -0.10 to -0.06 on
 synthetic crops), so through six runs the structure cue's normalised mono depth and the
 Affine-Invariant Fusion read a constant and no gradient ever reached the head. Here its
-last bias is set to 1 (``mono_bias``: the pre-activation becomes 0.9-0.95, all live) and
+last bias is set to 1 (``mono_bias``: the pre-activation becomes 1.00-1.05, all live) and
 the mono loss (``mono_loss=1``: its gradient on the head is about the stereo loss's there)
 supervises the depth with the ground truth's ordering, scale and shift free.
 
