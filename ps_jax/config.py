@@ -148,6 +148,10 @@ PRESETS = {
         gwc_group=4,
     ),
 }
+# tiny with twice the 1/4- and 1/2-resolution widths (the small preset's feat_dim[0] and
+# stem_dim[:2]): 16-channel matching descriptors (4 per correlation group) and a wider
+# image stem, the parts that carry full-resolution texture into the cost volume
+PRESETS["tiny-wide"] = PRESETS["tiny"].replace(feat_dim=(16, 16, 24, 32), stem_dim=(8, 16, 16, 24, 32))
 
 
 # The rows of the paper's ablation tables as variants of a base config. Module

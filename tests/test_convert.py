@@ -42,6 +42,17 @@ def test_tiny_round_trip_bit_exact(tiny_dir, tmp_path):
     assert all(np.array_equal(again[k], state[k]) for k in state)
 
 
+def test_a_wide_state_dict_without_config_is_the_wide_preset():
+    """An official-format file stores no config: the widths come from its shapes."""
+    from ps_jax.config import PRESETS
+
+    wide = PRESETS["tiny-wide"]
+    state = {k: np.zeros(s, np.float32) for k, s in cv.torch_shapes(wide).items()}
+    assert cv.infer_config(state) == wide
+    assert cv.infer_config({k: np.zeros(s, np.float32) for k, s in cv.torch_shapes(PRESETS["tiny"]).items()}) \
+        == PRESETS["tiny"]
+
+
 def test_loading_compiles_nothing(tiny_dir):
     """Each tensor goes to the device as is: a jitted transpose per kernel shape (what
     jnp.asarray does with a transposed view) costs resident executable memory per shape."""

@@ -79,7 +79,7 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
@@ -170,6 +170,26 @@ def test_set_mono_bias_changes_that_leaf_only():
     with pytest.raises(RunError, match="no fnet/mono_head/scratch/output_conv2_2/bias"):
         set_mono_bias({"fnet": {}}, 1.0)
 
+
+def test_widen_grows_the_default_weights_and_refuses_another_model():
+    """--widen loads the init (the tiny default weights) with its own stored config and embeds it in the preset;
+    a preset that differs in more than the widths is refused, naming the fields."""
+    import dataclasses
+
+    from ps_jax import get_config
+    from ps_jax.model import param_shapes
+    from ps_jax.tree import flatten
+    from train.configs.base import TrainConfig
+    from train.train import EX_USAGE, RunError, build_params
+
+    init = str(Path(__file__).resolve().parents[1] / "train" / "init" / "ps_jax_tiny_real_backbone2.safetensors")
+    tc = TrainConfig(preset="tiny-wide", init=init, widen=True)
+    mcfg = get_config("tiny-wide").replace(max_disp=128)
+    got = {k: v.shape for k, v in flatten(build_params(tc, mcfg)).items()}
+    assert got == {k: v.shape for k, v in flatten(param_shapes(mcfg)).items()}
+    with pytest.raises(RunError, match=r"--widen: .* -> small: .*differ in .*features") as e:
+        build_params(dataclasses.replace(tc, preset="small"), get_config("small"))
+    assert e.value.code == EX_USAGE
 
 def test_config_changes_name_each_field():
     from train.train import config_changes

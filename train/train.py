@@ -160,6 +160,14 @@ def build_params(tc, mcfg):
 
     if tc.init is None:
         return init_params(mcfg, tc.seed)  # drawn on the host: seconds, nothing compiled
+    if tc.widen:  # a narrower model of its own stored config, grown into mcfg's widths
+        from train.widen import widen
+
+        params, cfg, _ = convert.load_params(tc.init, max_disp=mcfg.max_disp, seed=tc.seed)
+        try:
+            return widen(params, cfg, mcfg, seed=tc.seed)
+        except ValueError as e:
+            raise RunError(EX_USAGE, f"--widen: {tc.init} -> {tc.preset}: {e}") from None
     params, cfg, _ = convert.load_params(tc.init, preset=mcfg, max_disp=mcfg.max_disp, seed=tc.seed)
     convert.check_same_weights(cfg, mcfg, tc.init)
     return params
