@@ -65,6 +65,59 @@ def fill_left(d, row_start="zero"):
     return np.where(ok, d, out).astype(np.float32)
 
 
+def occluded(gt, margin=1.0):
+    """`[H, W]` left-view disparity (NaN / inf unknown) -> bool `[H, W]`: pixels with ground
+    truth whose match is outside the right image or hidden there by a surface more than
+    `margin` px nearer (a z-buffer of the ground truth in the right view)."""
+    known = np.isfinite(gt)
+    h, w = gt.shape
+    ys, xs = np.nonzero(known)
+    d = gt[ys, xs]
+    xr = np.rint(xs - d).astype(np.int64)
+    inside = (xr >= 0) & (xr < w)
+    front = np.full((h, w), -np.inf)
+    np.maximum.at(front, (ys[inside], xr[inside]), d[inside])  # nearest surface seen at each right pixel
+    hidden = np.ones(d.shape, bool)
+    hidden[inside] = front[ys[inside], xr[inside]] > d[inside] + margin
+    out = np.zeros((h, w), bool)
+    out[ys, xs] = hidden
+    return out
+
+
+def near_edges(gt, step=1.0, radius=2):
+    """bool `[H, W]`: within `radius` px of a ground-truth disparity jump above `step` px
+    between neighbours (unknown pixels count as no jump)."""
+    import cv2
+
+    g = np.where(np.isfinite(gt), gt, np.nan)
+    jump = np.zeros(gt.shape, bool)
+    for axis in (0, 1):
+        dd = np.abs(np.diff(g, axis=axis)) > step  # NaN compares False
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (0, 1)
+        jump |= np.pad(dd, pad)
+        pad[axis] = (1, 0)
+        jump |= np.pad(dd, pad)
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(jump.astype(np.uint8), k) > 0
+
+
+def region_rows(pred, gt):
+    """-> [(region, share of GT pixels %, EPE, Bad-2 %, Bad-2 points of the whole, median |err|)]
+    for the occluded pixels, the visible ones near a disparity edge, and the visible rest."""
+    known = np.isfinite(gt)
+    occ, edge = occluded(gt), near_edges(gt)
+    err = np.abs(np.asarray(pred, np.float64) - np.where(known, gt, 0.0))
+    n = int(known.sum())
+    rows = []
+    for name, r in (("occluded", known & occ), ("visible, near an edge", known & ~occ & edge),
+                    ("visible, elsewhere", known & ~occ & ~edge)):
+        e = err[r]
+        rows.append((name, 100 * e.size / n, e.mean(), 100 * (e > 2).mean(), 100 * (e > 2).sum() / n,
+                     float(np.median(e))))
+    return rows
+
+
 def score(pred, gt, keep=None):
     """-> (EPE px, Bad-2 %, share of GT pixels scored) over finite GT (and ``keep``)."""
     known = np.isfinite(gt)
@@ -77,14 +130,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default=None, help="default: the package's default weights")
     ap.add_argument("--iters", type=int, nargs="+", default=[8, 16, 32])
+    ap.add_argument("--regions", action="store_true",
+                    help="also split the error of the first --iters and of SGBM (3WAY, block 5, 64 disparities, "
+                         "holes filled from the left) by occluded / near an edge / elsewhere")
     a = ap.parse_args(argv)
     import ps_jax
 
     left, right, gt = load_motorcycle()
     rows = []
     model = ps_jax.load_model(a.checkpoint)
+    preds = {}
     for it in a.iters:
-        rows.append((f"ps-jax {model.name}, {it} iterations", *score(np.asarray(model.predict(left, right, it)), gt)))
+        preds[it] = np.asarray(model.predict(left, right, it))
+        rows.append((f"ps-jax {model.name}, {it} iterations", *score(preds[it], gt)))
     d = sgbm(left, right)
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), invalid -> 0", *score(np.nan_to_num(d, nan=0.0), gt)))
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), its valid pixels only", *score(d, gt, np.isfinite(d))))
@@ -98,6 +156,15 @@ def main(argv=None):
     print("| method | EPE (px) | Bad-2 (%) | pixels scored |\n|---|---|---|---|")
     for name, epe, bad, share in rows:
         print(f"| {name} | {epe:.2f} | {bad:.1f} | {100 * share:.0f} % |")
+    if a.regions:
+        it = a.iters[0]
+        print("\n| method | region | share of GT pixels (%) | EPE (px) | Bad-2 (%) | Bad-2 points of the whole "
+              "| median error (px) |\n|---|---|---|---|---|---|---|")
+        for method, pred in ((f"ps-jax {model.name}, {it} iterations", preds[it]),
+                             ("StereoSGBM (3WAY, block 5, 64), filled from the left",
+                              fill_left(sgbm(left, right, 64, 5, "3WAY")))):
+            for region, share, epe, bad, points, med in region_rows(pred, gt):
+                print(f"| {method} | {region} | {share:.1f} | {epe:.2f} | {bad:.1f} | {points:.1f} | {med:.2f} |")
     return 0
 
 

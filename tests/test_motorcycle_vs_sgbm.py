@@ -37,3 +37,32 @@ def test_sgbm_grid_names_real_modes(script):
 
     assert {m for m, _, _ in script.SGBM_GRID} == set(script.SGBM_MODES)
     assert script.SGBM_MODES["3WAY"] == cv2.STEREO_SGBM_MODE_SGBM_3WAY
+
+
+def test_occluded_marks_what_a_nearer_surface_hides_in_the_right_view(script):
+    """A frontal square at 6 px on a 2 px background: the background just left of the
+    square is hidden in the right view (the square moved 4 px further left there), and
+    the left edge band whose match leaves the image is occluded too."""
+    gt = np.full((12, 30), 2.0)
+    gt[3:9, 15:21] = 6.0
+    occ = script.occluded(gt)
+    assert occ[:, :2].all() and not occ[:, 2:11].any()  # x - d < 0 for x < 2
+    assert occ[3:9, 11:15].all() and not occ[:3, 11:15].any()  # hidden by the square, rows 3..8 only
+    assert not occ[3:9, 15:21].any() and not occ[:, 21:].any()  # the square and the background behind it
+    gt[0, 5] = np.nan
+    assert not script.occluded(gt)[0, 5]  # no ground truth: not a scored pixel
+    edges = script.near_edges(gt, radius=1)
+    assert edges[5, 13:16].all() and edges[5, 20:23].all() and not edges[5, 25:].any()
+
+
+def test_region_rows_cover_every_scored_pixel(script):
+    rng = np.random.default_rng(0)
+    gt = np.full((20, 40), 3.0)
+    gt[5:15, 20:30] = 9.0
+    gt[0, :5] = np.inf
+    known = np.isfinite(gt)
+    pred = np.where(known, gt, 0) + rng.normal(0, 1.5, gt.shape)
+    rows = script.region_rows(pred, gt)
+    assert abs(sum(r[1] for r in rows) - 100) < 1e-9
+    total_bad = 100 * (np.abs(pred - np.where(known, gt, 0))[known] > 2).mean()
+    assert abs(sum(r[4] for r in rows) - total_bad) < 1e-9
