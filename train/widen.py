@@ -73,14 +73,10 @@ def _embed(old: np.ndarray, shape: Tuple[int, ...], in_map, out_map, out_fill: n
            is_kernel: bool) -> np.ndarray:
     """Place `old` in a tensor of `shape`: new output channels from `out_fill`, new input
     channels 0 (kernels `[k..., in, out]`; 1-D biases: output axis only)."""
+    out = np.array(out_fill, np.float32)
     if not is_kernel:
-        out = np.zeros(shape, np.float32)
-        seen = np.zeros(shape[-1], bool)
-        seen[out_map] = True
-        out[~seen] = out_fill[~seen]
         out[out_map] = old
         return out
-    out = np.array(out_fill, np.float32)
     new_in = np.ones(shape[-2], bool)
     new_in[in_map] = False
     out[..., new_in, :] = 0.0  # nothing reads a new input channel yet
@@ -130,10 +126,10 @@ def widen(params, old_cfg: PromptStereoConfig, new_cfg: PromptStereoConfig, seed
         in_map = idx if axis == "in" else np.arange(n_in)
         out_map = idx if axis == "out" else np.arange(old.shape[-1])
         bound = 1.0 / math.sqrt(max(1, (shape[-2] if is_kernel else shape[-1]) * math.prod(shape[:-2])))
-        fill = rng.uniform(-bound, bound, shape).astype(np.float32)
+        fill = rng.uniform(-bound, bound, shape).astype(np.float32)  # drawn for biases too: one stream order
         if axis == "out":  # the descriptor's new slots: small, so the correlations barely move
             fill *= eps
         if not is_kernel:
-            fill[:] = 0.0
+            fill[:] = 0.0  # a new output's bias starts at 0
         out[path] = _embed(old, shape, in_map, out_map, fill, is_kernel)
     return unflatten({tuple(k.split("/")): v for k, v in out.items()})
