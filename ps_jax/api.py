@@ -15,8 +15,8 @@ from . import compile_cache, convert, memory, trace_cache
 from .config import PromptStereoConfig, get_config
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
-DEFAULT_WEIGHTS = "ps_jax_tiny_real_backbone2.safetensors"
-# The default weights' cost-volume range: they were trained with it (train/configs/tiny_real_backbone2.py)
+DEFAULT_WEIGHTS = "ps_jax_tiny_wide.safetensors"
+# The default weights' cost-volume range: they were trained with it (train/configs/tiny_wide.py)
 DEFAULT_WEIGHTS_MAX_DISP = 128
 
 
@@ -184,7 +184,7 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
     the original training's initialisation), or a directory written by
-    `convert/torch_to_flax.py`. None: the package's default weights (tiny preset,
+    `convert/torch_to_flax.py`. None: the package's default weights (tiny-wide preset,
     max_disp `DEFAULT_WEIGHTS_MAX_DISP` unless given); if the package has none, a
     randomly initialised tiny model with `trained=False`.
     preset: a preset name or a config object, for widths whose head count the
