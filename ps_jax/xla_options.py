@@ -4,7 +4,8 @@ One so far. XLA:CPU (jaxlib 0.10) hands convolutions to YNNPACK by default; for 
 tiny preset's narrow convolutions Eigen's are as fast per run and skip YNNPACK's kernel
 setup on the first run after compiling or loading (about 0.7 s of a one-pair process),
 while for `small` and ViT-L YNNPACK is 5-10 % faster per run (README, "XLA CPU
-options"). So models no wider than the tiny preset compile without the YNNPACK fusion.
+options"). So models whose DPT head is no wider than the tiny preset's (tiny, tiny-wide)
+compile without the YNNPACK fusion.
 The choice is per compilation (jax's `compiler_options`), so it reaches no other jax
 program of the process, and a user whose XLA_FLAGS names the option keeps theirs.
 """
