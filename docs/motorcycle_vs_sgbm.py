@@ -162,7 +162,7 @@ def main(argv=None):
               "| median error (px) |\n|---|---|---|---|---|---|---|")
         for method, pred in ((f"ps-jax {model.name}, {it} iterations", preds[it]),
                              ("StereoSGBM (3WAY, block 5, 64), filled from the left",
-                              fill_left(sgbm(left, right, 64, 5, "3WAY")))):
+                              fill_left(runs[("3WAY", 5, 64)]))):
             for region, share, epe, bad, points, med in region_rows(pred, gt):
                 print(f"| {method} | {region} | {share:.1f} | {epe:.2f} | {bad:.1f} | {points:.1f} | {med:.2f} |")
     return 0

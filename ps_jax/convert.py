@@ -403,7 +403,7 @@ def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
 def check_same_weights(cfg: PromptStereoConfig, wanted: PromptStereoConfig, source) -> None:
     """Refuse a loaded config whose weight fields (not the runtime ones) differ from
     ``wanted``'s, naming each field."""
-    have, want = _weight_fields(cfg), _weight_fields(wanted)
+    have, want = weight_fields(cfg), weight_fields(wanted)
     diff = [f"{k}: checkpoint {json.dumps(have.get(k))}, requested {json.dumps(want.get(k))}"
             for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)]
     if diff:
@@ -436,7 +436,8 @@ def params_sha256(params) -> str:
     return h.hexdigest()
 
 
-def _weight_fields(cfg: PromptStereoConfig) -> dict:
+def weight_fields(cfg: PromptStereoConfig) -> dict:
+    """The config's fields that decide the weights (all but max_disp and the runtime options), JSON values."""
     d = dataclasses.asdict(cfg)
     return json.loads(json.dumps({k: v for k, v in d.items() if k not in _RUNTIME}))
 
@@ -475,7 +476,7 @@ def save_orbax(directory, params, cfg: PromptStereoConfig):
         with ocp.StandardCheckpointer() as c:
             c.save(tmp / "params", host)
         _write_synced(tmp / "config.json", config_to_json(cfg))
-        _write_synced(tmp / CHECKSUM_FILE, json.dumps({"sha256": params_sha256(host), "config": _weight_fields(cfg)},
+        _write_synced(tmp / CHECKSUM_FILE, json.dumps({"sha256": params_sha256(host), "config": weight_fields(cfg)},
                                                       indent=1))
         if directory.exists():
             directory.rmdir()  # empty (checked above)
@@ -567,7 +568,7 @@ def load_orbax(directory, preset=None) -> Tuple[dict, PromptStereoConfig]:
             recorded["sha256"], recorded["config"]
         except (ValueError, KeyError, TypeError) as e:
             raise ck.CheckpointError(f"{sum_file}: unreadable ({_first_line(e)})") from None
-        now = _weight_fields(cfg)
+        now = weight_fields(cfg)
         changed = [f"{k}: {json.dumps(recorded['config'].get(k))} at conversion, {json.dumps(now.get(k))} now"
                    for k in sorted(set(now) | set(recorded["config"])) if now.get(k) != recorded["config"].get(k)]
         if changed:

@@ -190,6 +190,8 @@ def test_widen_grows_the_default_weights_and_refuses_another_model():
     with pytest.raises(RunError, match=r"--widen: .* -> small: .*differ in .*features") as e:
         build_params(dataclasses.replace(tc, preset="small"), get_config("small"))
     assert e.value.code == EX_USAGE
+    with pytest.raises(RunError, match="--widen grows the --init checkpoint, and there is none"):
+        build_params(dataclasses.replace(tc, init=None), mcfg)
 
 def test_config_changes_name_each_field():
     from train.train import config_changes

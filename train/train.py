@@ -159,6 +159,8 @@ def build_params(tc, mcfg):
     from ps_jax.model import init_params
 
     if tc.init is None:
+        if tc.widen:
+            raise RunError(EX_USAGE, "--widen grows the --init checkpoint, and there is none")
         return init_params(mcfg, tc.seed)  # drawn on the host: seconds, nothing compiled
     if tc.widen:  # a narrower model of its own stored config, grown into mcfg's widths
         from train.widen import widen

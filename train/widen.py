@@ -30,6 +30,7 @@ from typing import Dict, Sequence, Tuple
 import numpy as np
 
 from ps_jax.config import PromptStereoConfig
+from ps_jax.convert import weight_fields
 from ps_jax.tree import flatten, unflatten
 
 WIDENABLE = ("feat_dim", "stem_dim")  # the config fields widen() can grow
@@ -92,9 +93,8 @@ def widen(params, old_cfg: PromptStereoConfig, new_cfg: PromptStereoConfig, seed
     any other difference."""
     from ps_jax.model import param_shapes
 
-    diff = [f.name for f in old_cfg.__dataclass_fields__.values()
-            if f.name not in WIDENABLE + ("max_disp", "dtype", "remat", "detach_backbone", "lookup", "unroll")
-            and getattr(old_cfg, f.name) != getattr(new_cfg, f.name)]
+    have, want = weight_fields(old_cfg), weight_fields(new_cfg)
+    diff = [k for k in have if k not in WIDENABLE and have[k] != want[k]]
     if diff:
         raise ValueError(f"widen() grows only {', '.join(WIDENABLE)}; the configs also differ in {', '.join(diff)}")
     for name in WIDENABLE:
