@@ -11,13 +11,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compile_cache, convert, memory, trace_cache
+from . import compile_cache, convert, input_scale as scaling, memory, trace_cache
 from .config import PromptStereoConfig, get_config
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
 DEFAULT_WEIGHTS = "ps_jax_tiny_wide.safetensors"
-# The default weights' cost-volume range: they were trained with it (train/configs/tiny_wide.py)
-DEFAULT_WEIGHTS_MAX_DISP = 128
+# The default weights run on the pair enlarged 1.25x: on held-out synthetic pairs (112,
+# five seeds) EPE 0.96 px / Bad-2 5.3 % against 1.16 / 6.6 at 1x and 0.99 / 5.8 at 1.5x
+DEFAULT_WEIGHTS_INPUT_SCALE = 1.25
+# Their cost-volume range in the network's pixels: 160 at 1.25x covers the 128 input px
+# they were trained with (train/configs/tiny_wide.py)
+DEFAULT_WEIGHTS_MAX_DISP = 160
 
 
 def pad_amounts(h: int, w: int, multiple: int = 32):
@@ -72,16 +76,25 @@ def pad_images(x: np.ndarray, multiple: int = 32):
 
 
 class Model:
-    """A loaded PromptStereo: `config`, `params` (plain dict), `trained`, `name`."""
+    """A loaded PromptStereo: `config`, `params` (plain dict), `trained`, `name`, and
+    `input_scale`: the factor the pair is resized by before the network (1: as given;
+    the disparity always comes back in the input's pixels, `ps_jax.input_scale`)."""
 
-    def __init__(self, params, config: PromptStereoConfig, trained: bool = True, name: str = "promptstereo"):
+    def __init__(self, params, config: PromptStereoConfig, trained: bool = True, name: str = "promptstereo",
+                 input_scale: float = 1.0):
         self.params = jax.tree_util.tree_map(jnp.asarray, params)
         self.config = config
         self.trained = trained
         self.name = name
+        self.input_scale = scaling.check_scale(input_scale)
 
-    @staticmethod
-    def padded_shape(h: int, w: int) -> Tuple[int, int]:
+    def network_size(self, h: int, w: int) -> Tuple[int, int]:
+        """The size the network sees for an `h x w` input (before padding)."""
+        return scaling.scaled_size(h, w, self.input_scale) if self.input_scale != 1 else (h, w)
+
+    def padded_shape(self, h: int, w: int) -> Tuple[int, int]:
+        """The padded network size for an `h x w` input: one compile per such shape."""
+        h, w = self.network_size(h, w)
         (t, b), (l, r) = pad_amounts(h, w)
         return h + t + b, w + l + r
 
@@ -133,7 +146,7 @@ class Model:
         """Estimated bytes of a call at this size; raises `memory.MemoryLimitError` (a
         ValueError) above ``max_memory`` (None: the machine's available memory)."""
         return memory.check_memory(self.config, batch, height, width, self.padded_shape(height, width),
-                                   self.param_bytes(), max_memory)
+                                   self.param_bytes(), max_memory, self.input_scale)
 
     def predict(self, left, right, iters: int = 32, tol: Optional[float] = None, strict_range: bool = False,
                 max_memory: Optional[int] = None):
@@ -147,7 +160,9 @@ class Model:
         cast. A float image whose maximum is <= 1 (a 0..1 image) gives a warning, or
         a ValueError with ``strict_range=True``. A size whose estimated memory
         (`ps_jax.memory.estimate_bytes`) exceeds ``max_memory`` bytes (None: the
-        machine's available memory) raises `memory.MemoryLimitError`."""
+        machine's available memory) raises `memory.MemoryLimitError`. With
+        `input_scale` != 1 the network runs on the resized pair and its disparity is
+        resized back to `[H,W]` and expressed in the input's pixels."""
         left, right = self._check(left, right, strict_range)
         if int(iters) < 1:
             raise ValueError(f"iters must be >= 1, got {iters}")
@@ -156,16 +171,26 @@ class Model:
             left, right = left[None], right[None]
         if tol is not None and not float(tol) >= 0:
             raise ValueError(f"tol must be a number >= 0 (full-res px), got {tol}")
-        self.check_memory(left.shape[1], left.shape[2], left.shape[0], max_memory)
+        h, w = left.shape[1:3]
+        self.check_memory(h, w, left.shape[0], max_memory)
+        sh, sw = self.network_size(h, w)
+        if (sh, sw) != (h, w):
+            left, right = (np.asarray(scaling.resize_images_jit(x.astype(np.float32), height=sh, width=sw))
+                           for x in (left, right))
         left, crop = pad_images(left)
         right, _ = pad_images(right)
         program = trace_cache.predict_program(self.config, self.params, left)
-        disp, used = program(self.params, left, right, np.int32(iters), np.float32(-1.0 if tol is None else tol))
-        disp = np.ascontiguousarray(np.asarray(disp)[:, crop[0], crop[1]])
+        # tol is in the input's pixels; the network's updates are in its own
+        tol = -1.0 if tol is None else float(tol) * sw / w
+        disp, used = program(self.params, left, right, np.int32(iters), np.float32(tol))
+        disp = np.asarray(disp)[:, crop[0], crop[1]]
+        if (sh, sw) != (h, w):
+            disp = scaling.disparity_to_input_jit(disp, height=h, width=w)
+        disp = np.ascontiguousarray(np.asarray(disp))
         used = np.asarray(used)
         if single:
             disp, used = disp[0], int(used[0])
-        return disp if tol is None else (disp, used)
+        return disp if tol < 0 else (disp, used)
 
     __call__ = predict
 
@@ -179,21 +204,28 @@ def _default_weights() -> Optional[Path]:
 
 
 def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: str = "float32",
-               seed: int = 0, compilation_cache: Optional[bool] = None) -> Model:
+               seed: int = 0, compilation_cache: Optional[bool] = None,
+               input_scale: Optional[float] = None) -> Model:
     """Load PromptStereo weights.
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
     the original training's initialisation), or a directory written by
     `convert/torch_to_flax.py`. None: the package's default weights (tiny-wide preset,
-    max_disp `DEFAULT_WEIGHTS_MAX_DISP` unless given); if the package has none, a
-    randomly initialised tiny model with `trained=False`.
+    max_disp `DEFAULT_WEIGHTS_MAX_DISP` and input_scale `DEFAULT_WEIGHTS_INPUT_SCALE`
+    unless given); if the package has none, a randomly initialised tiny model with
+    `trained=False`.
     preset: a preset name or a config object, for widths whose head count the
     shapes cannot tell. max_disp: the cost-volume range (192, or 576 for the
-    '576' checkpoints); it is not stored in torch weights.
+    '576' checkpoints); it is not stored in torch weights. It is the network's range,
+    in the pixels of the pair it sees (the input times input_scale).
+    input_scale: resize the pair by this factor before the network (`Model.input_scale`;
+    default 1 for a checkpoint given by path).
     compilation_cache: jax's persistent compilation cache in the user cache folder
     (see `ps_jax.compile_cache`); None follows `PS_JAX_COMPILATION_CACHE` (default
     on), False leaves jax's configuration alone. A folder the user set wins.
     """
+    if input_scale is not None:
+        scaling.check_scale(input_scale)  # before any loading: a bad value fails at once
     compile_cache.enable_compilation_cache(compilation_cache)
     if path is None:
         if max_disp is None:
@@ -204,7 +236,11 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
             cfg = cfg.replace(dtype=dtype, **({"max_disp": int(max_disp)} if max_disp else {}))
             from .model import init_params
 
-            return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny")
+            return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny",
+                         input_scale=1.0 if input_scale is None else input_scale)
+        if input_scale is None:
+            input_scale = DEFAULT_WEIGHTS_INPUT_SCALE
     path = Path(path)
     params, cfg, kind = convert.load_params(path, preset, max_disp, seed)
-    return Model(params, cfg.replace(dtype=dtype), trained=kind != "dav2", name=path.stem)
+    return Model(params, cfg.replace(dtype=dtype), trained=kind != "dav2", name=path.stem,
+                 input_scale=1.0 if input_scale is None else input_scale)

@@ -53,20 +53,26 @@ def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32
     float32 `[batch,height,width,3]`; `platforms` e.g. ("cpu", "cuda") (default: the
     current backend)."""
     from .api import MIN_SIZE, pad_amounts
+    from .input_scale import disparity_to_input, resize_images
     from .model import forward
     if min(height, width) < MIN_SIZE:
         raise ValueError(f"export size must be at least {MIN_SIZE}x{MIN_SIZE}, got {height}x{width}")
     if batch < 1 or iters < 1:
         raise ValueError(f"batch and iters must be >= 1, got batch {batch}, iters {iters}")
     cfg = model.config
-    (t, b), (l, r) = pad_amounts(height, width)
+    # the model's input scale is part of the program: the same resizes as Model.predict
+    sh, sw = model.network_size(height, width) if hasattr(model, "network_size") else (height, width)
+    (t, b), (l, r) = pad_amounts(sh, sw)
     pad = ((0, 0), (t, b), (l, r), (0, 0))
 
     def infer(weights, left, right):
         params = _nest(weights)
+        if (sh, sw) != (height, width):
+            left, right = resize_images(left, sh, sw), resize_images(right, sh, sw)
         disp = forward(params, cfg, jnp.pad(left, pad, mode="edge"), jnp.pad(right, pad, mode="edge"),
                        iters)["disp"]
-        return disp[:, t:t + height, l:l + width].astype(jnp.float32)
+        disp = disp[:, t:t + sh, l:l + sw].astype(jnp.float32)
+        return disparity_to_input(disp, height, width)
 
     weights = {k: jax.ShapeDtypeStruct(v.shape, jnp.float32) for k, v in flat_weights(model.params).items()}
     image = jax.ShapeDtypeStruct((batch, height, width, 3), jnp.float32)
@@ -100,6 +106,7 @@ def save_exported(out, model, height: int, width: int, batch: int = 1, iters: in
     exp = export_model(model, height, width, batch, iters, platforms)
     meta = dict(format=FORMAT, input_shape=[batch, height, width, 3], input_dtype="float32",
                 output_shape=[batch, height, width], iters=iters, dtype=model.config.dtype,
+                input_scale=float(getattr(model, "input_scale", 1.0)),
                 platforms=list(exp.platforms), padding="included (replicate to a multiple of 32, cropped back)",
                 name=getattr(model, "name", "promptstereo"),
                 config=json.loads(config_to_json(model.config)))

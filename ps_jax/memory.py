@@ -77,9 +77,10 @@ def format_bytes(n: float) -> str:
 
 
 def check_memory(cfg: PromptStereoConfig, batch: int, height: int, width: int, padded: tuple[int, int],
-                 param_bytes: int = 0, limit: int | None = None) -> int:
-    """Raise :class:`MemoryLimitError` when the estimate for ``padded`` exceeds ``limit``
-    (None: :func:`available_bytes`); return the estimate."""
+                 param_bytes: int = 0, limit: int | None = None, scale: float = 1.0) -> int:
+    """Raise :class:`MemoryLimitError` when the estimate for ``padded`` (the network's
+    padded size; the input is ``height x width``, resized by ``scale`` before the
+    network) exceeds ``limit`` (None: :func:`available_bytes`); return the estimate."""
     need = estimate_bytes(cfg, batch, padded[0], padded[1], param_bytes)
     if limit is None:
         limit, where = available_bytes()
@@ -91,7 +92,7 @@ def check_memory(cfg: PromptStereoConfig, batch: int, height: int, width: int, p
         where = "the given limit"
     if need > limit:
         raise MemoryLimitError(
-            f"a {'batch of ' + str(batch) + ' ' if batch > 1 else ''}{width}x{height} pair (padded "
-            f"{padded[1]}x{padded[0]}) needs about {format_bytes(need)} by the memory estimate, over "
+            f"a {'batch of ' + str(batch) + ' ' if batch > 1 else ''}{width}x{height} pair "
+            f"({f'at {scale:g}x, ' if scale != 1 else ''}padded {padded[1]}x{padded[0]}) needs about {format_bytes(need)} by the memory estimate, over "
             f"{format_bytes(limit)} ({where}); pass a larger max_memory (--max-memory) to try anyway")
     return need

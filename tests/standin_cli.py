@@ -24,9 +24,10 @@ class StandIn:
     name = "standin"
     trained = False
 
-    def __init__(self, spec):
+    def __init__(self, spec, input_scale=None):
         self.spec = spec
         self.config = SimpleNamespace(max_disp=spec.get("max_disp", 192))
+        self.input_scale = 1.0 if input_scale is None else input_scale
 
     def padded_shape(self, h, w):
         return -(-h // 32) * 32, -(-w // 32) * 32
@@ -50,9 +51,9 @@ def _log(*what):
         f.write(json.dumps(what) + "\n")
 
 
-def load_model(path=None, preset=None, max_disp=None, dtype="float32"):
+def load_model(path=None, preset=None, max_disp=None, dtype="float32", input_scale=None):
     _log("load", path)
-    return StandIn(json.loads(os.environ.get("PS_JAX_STANDIN", "{}")))
+    return StandIn(json.loads(os.environ.get("PS_JAX_STANDIN", "{}")), input_scale)
 
 
 if __name__ == "__main__":

@@ -314,6 +314,19 @@ def test_sizes_over_the_memory_limit_stop_or_are_skipped(tmp_path):
     assert "2 skipped, 0 with a non-finite prediction (exit code 3)" in err
 
 
+def test_input_scale_is_checked_before_loading_and_named_in_the_banner(tmp_path):
+    left, right = img(tmp_path / "l.png", 64, 128), img(tmp_path / "r.png", 64, 128, seed=1)
+    rc, _, err, calls = run_cli(tmp_path, "infer", left, right, "--out", tmp_path / "out", "--input-scale", "9")
+    assert rc == 2 and not (tmp_path / "out").exists()
+    one_error_line(err, "--input-scale must be in [0.25, 4], got 9.0")
+    assert not [c for c in calls if c[0] == "load"]
+    # the range is stated in the input's pixels: 160 at 1.25x covers 128
+    rc, out, err, _ = run_cli(tmp_path, "infer", left, right, "--out", tmp_path / "out", "--input-scale", "1.25",
+                              spec={"max_disp": 160})
+    assert rc == 0, err
+    assert "model: standin (max_disp 128, input scale 1.25, dtype float32, iters 32)" in out
+
+
 # ---------------------------------------------------------------- real model: memory estimate
 
 
@@ -325,7 +338,8 @@ def test_huge_pair_refused_by_the_memory_estimate(tmp_path):
     rc, _, err, _ = run_cli(tmp_path, "infer", tmp_path / "l.png", tmp_path / "r.png", "--out", tmp_path / "out",
                             real=True)
     assert rc == 2 and not (tmp_path / "out").exists()
-    line = one_error_line(err, "a 6000x4000 pair (padded 6016x4000) needs about", "by the memory estimate",
+    # the package weights run at 1.25x: 7500x5000, padded to 7520x5024
+    line = one_error_line(err, "a 6000x4000 pair (at 1.25x, padded 7520x5024) needs about", "by the memory estimate",
                           "--max-memory", tmp_path / "l.png")
     assert "Traceback" not in err and "RESOURCE_EXHAUSTED" not in err
     # a small pair under an explicit limit below its estimate
@@ -334,4 +348,4 @@ def test_huge_pair_refused_by_the_memory_estimate(tmp_path):
     rc, _, err, _ = run_cli(tmp_path, "infer", tmp_path / "s0.png", tmp_path / "s1.png", "--out", tmp_path / "o2",
                             "--max-memory", "1M", real=True)
     assert rc == 2 and not (tmp_path / "o2").exists()
-    one_error_line(err, "a 128x64 pair (padded 128x64) needs about", "over 1.0 MiB (the given limit)")
+    one_error_line(err, "a 128x64 pair (at 1.25x, padded 160x96) needs about", "over 1.0 MiB (the given limit)")

@@ -104,3 +104,20 @@ def test_lowers_for_several_platforms(model):
     assert back.platforms == ("cpu", "cuda") and tuple(back.out_avals[0].shape) == (1, 64, 128)
     with pytest.raises(ValueError, match="at least 64x64"):
         ex.export_model(model, 32, 128)
+
+
+def test_input_scale_is_part_of_the_program(tiny_params, tmp_path):
+    """A model that runs at 1.25x exports its resizes too: same disparity as its predict."""
+    params, cfg = tiny_params
+    scaled = ps_jax.Model(params, cfg, name="tiny-fixture", input_scale=1.25)
+    out = ex.save_exported(tmp_path / "scaled", scaled, H, W, batch=1, iters=ITERS)
+    assert json.loads((out / ex.META).read_text())["input_scale"] == 1.25
+    left, right = _pair()
+    want = scaled.predict(left, right, iters=ITERS)
+    got = ps_jax.load_exported(out)(left, right)
+    assert got.shape == (H, W)
+    diff = np.abs(got - want)
+    assert diff.max() <= 1e-4, f"max |exported - predict| {diff.max():.2e} px"
+    # and it is not the unscaled program's answer
+    plain = ps_jax.Model(params, cfg).predict(left, right, iters=ITERS)
+    assert np.abs(got - plain).mean() > 1e-3

@@ -98,5 +98,7 @@ def test_size_over_the_limit_is_refused_before_running(model):
 
 def test_default_weights_cover_ordinary_disparities():
     m = ps_jax.load_model()
-    assert m.config.max_disp == api.DEFAULT_WEIGHTS_MAX_DISP == 128
+    # 160 px of the 1.25x pair the network sees: the 128 input px the weights were trained with
+    assert m.config.max_disp == api.DEFAULT_WEIGHTS_MAX_DISP == 160
+    assert m.config.max_disp / m.input_scale == 128
     assert ps_jax.load_model(max_disp=64).config.max_disp == 64

@@ -24,6 +24,13 @@ def load_model(args):
     where = ckpt if ckpt is not None else "package default weights"
     # load_model turns jax's persistent compilation cache on unless told not to
     extra = {"compilation_cache": False} if args.no_compilation_cache else {}
+    if getattr(args, "input_scale", None) is not None:
+        from ..input_scale import check_scale
+
+        try:
+            extra["input_scale"] = check_scale(args.input_scale)
+        except ValueError as e:
+            raise CLIError(str(e).replace("input_scale", "--input-scale")) from None
     print(f"loading {where} ...", flush=True)
     t0 = time.perf_counter()
     try:
@@ -53,15 +60,23 @@ def load_for_run(args, sizes: dict, max_memory: int | None):
 
 
 def model_max_disp(model) -> float | None:
-    """The model's cost-volume range (None for a model without a config)."""
+    """The model's cost-volume range in the input's pixels: its max_disp over its input
+    scale (None for a model without a config)."""
     config = getattr(model, "config", None)
-    return getattr(config, "max_disp", None)
+    max_disp = getattr(config, "max_disp", None)
+    scale = float(getattr(model, "input_scale", 1.0))
+    if max_disp is None or scale == 1:
+        return max_disp
+    return max_disp / scale
 
 
 def banner(model, dtype: str, iters: int) -> list[str]:
     """The lines naming the model, its range, dtype and iterations (and a warning for untrained weights)."""
     name = getattr(model, "name", "model")
-    lines = [f"model: {name} (max_disp {model_max_disp(model)}, dtype {dtype}, iters {iters})"]
+    scale = float(getattr(model, "input_scale", 1.0))
+    at = f", input scale {scale:g}" if scale != 1 else ""
+    top = model_max_disp(model)
+    lines = [f"model: {name} (max_disp {top if top is None else f'{top:g}'}{at}, dtype {dtype}, iters {iters})"]
     if getattr(model, "trained", True) is False:
         lines.append("note: running with UNTRAINED weights: the disparities and scores are meaningless")
     return lines

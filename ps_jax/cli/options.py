@@ -20,6 +20,9 @@ def model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
                    help="model preset when the checkpoint does not imply one: " + ", ".join(_preset_names()))
     p.add_argument("--max-disp", type=int, default=None, help="override the cost-volume max disparity")
     p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32", help="compute dtype")
+    p.add_argument("--input-scale", type=float, default=None, metavar="S",
+                   help="resize the pair by S before the network, the disparity back after it "
+                        "(default: 1.25 for the package weights, 1 for a --checkpoint)")
     p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
     p.add_argument("--no-compilation-cache", action="store_true",
                    help="do not use the persistent compilation cache (~/.cache/ps-jax/xla; "
