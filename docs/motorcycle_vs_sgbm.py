@@ -1,6 +1,6 @@
 """EPE / Bad-2 on the Middlebury Motorcycle pair: a checkpoint beside OpenCV's StereoSGBM.
 
-``python docs/motorcycle_vs_sgbm.py [--checkpoint FILE] [--iters 8 16 32]``
+``python docs/motorcycle_vs_sgbm.py [--checkpoint FILE] [--iters 8 16 32] [--input-scale S] [--regions]``
 
 The pair and its ground truth are the ones scikit-image ships (500x741, +inf where
 unknown), as ``ps-jax demo`` uses them. SGBM is the classic semi-global matcher with
@@ -130,6 +130,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default=None, help="default: the package's default weights")
     ap.add_argument("--iters", type=int, nargs="+", default=[8, 16, 32])
+    ap.add_argument("--input-scale", type=float, default=None,
+                    help="the model's input scale (default: 1.25 for the package weights, 1 for a checkpoint)")
     ap.add_argument("--regions", action="store_true",
                     help="also split the error of the first --iters and of SGBM (3WAY, block 5, 64 disparities, "
                          "holes filled from the left) by occluded / near an edge / elsewhere")
@@ -138,11 +140,12 @@ def main(argv=None):
 
     left, right, gt = load_motorcycle()
     rows = []
-    model = ps_jax.load_model(a.checkpoint)
+    model = ps_jax.load_model(a.checkpoint, input_scale=a.input_scale)
+    at = f", input scale {model.input_scale:g}" if model.input_scale != 1 else ""
     preds = {}
     for it in a.iters:
         preds[it] = np.asarray(model.predict(left, right, it))
-        rows.append((f"ps-jax {model.name}, {it} iterations", *score(preds[it], gt)))
+        rows.append((f"ps-jax {model.name}{at}, {it} iterations", *score(preds[it], gt)))
     d = sgbm(left, right)
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), invalid -> 0", *score(np.nan_to_num(d, nan=0.0), gt)))
     rows.append(("StereoSGBM (HH, block 5, 64 disparities), its valid pixels only", *score(d, gt, np.isfinite(d))))
@@ -160,7 +163,7 @@ def main(argv=None):
         it = a.iters[0]
         print("\n| method | region | share of GT pixels (%) | EPE (px) | Bad-2 (%) | Bad-2 points of the whole "
               "| median error (px) |\n|---|---|---|---|---|---|---|")
-        for method, pred in ((f"ps-jax {model.name}, {it} iterations", preds[it]),
+        for method, pred in ((f"ps-jax {model.name}{at}, {it} iterations", preds[it]),
                              ("StereoSGBM (3WAY, block 5, 64), filled from the left",
                               fill_left(runs[("3WAY", 5, 64)]))):
             for region, share, epe, bad, points, med in region_rows(pred, gt):

@@ -175,8 +175,7 @@ class Model:
         self.check_memory(h, w, left.shape[0], max_memory)
         sh, sw = self.network_size(h, w)
         if (sh, sw) != (h, w):
-            left, right = (np.asarray(scaling.resize_images_jit(x.astype(np.float32), height=sh, width=sw))
-                           for x in (left, right))
+            left, right = (scaling.resize_images_host(x, sh, sw) for x in (left, right))
         left, crop = pad_images(left)
         right, _ = pad_images(right)
         program = trace_cache.predict_program(self.config, self.params, left)
@@ -185,7 +184,7 @@ class Model:
         disp, used = program(self.params, left, right, np.int32(iters), np.float32(tol))
         disp = np.asarray(disp)[:, crop[0], crop[1]]
         if (sh, sw) != (h, w):
-            disp = scaling.disparity_to_input_jit(disp, height=h, width=w)
+            disp = scaling.disparity_to_input_host(disp, h, w)
         disp = np.ascontiguousarray(np.asarray(disp))
         used = np.asarray(used)
         if single:

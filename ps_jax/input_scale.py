@@ -4,13 +4,13 @@ the disparity brought back to the input's pixels after it.
 A model whose cost volume works at 1/4 resolution resolves finer texture when it sees
 the pair larger; the package's default weights run at 1.25x (`api.DEFAULT_WEIGHTS_INPUT_SCALE`,
 chosen on held-out synthetic pairs). Both resizes are fixed matrices applied with
-einsum, so `Model.predict` and an exported program compute the same numbers.
+einsum, in jax inside an exported program and in numpy on the host for `Model.predict`
+(no compile per raw size); the two agree to float32 rounding.
 """
 from __future__ import annotations
 
 import functools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -102,6 +102,26 @@ def disparity_to_input(d, height: int, width: int):
     return y * np.float32(width / w)
 
 
-# the host-side steps of Model.predict, compiled once per shape (small programs)
-resize_images_jit = jax.jit(resize_images, static_argnames=("height", "width"))
-disparity_to_input_jit = jax.jit(disparity_to_input, static_argnames=("height", "width"))
+# Model.predict's host-side steps: the same matrices in numpy (float64), so a new raw size
+# costs no compile (programs this small are below the persistent cache's threshold)
+def _apply_host(mh, mw, x):
+    y = np.einsum("oh,bh...->bo...", mh.astype(np.float64), x.astype(np.float64), optimize=True)
+    return np.einsum("pw,bow...->bop...", mw.astype(np.float64), y, optimize=True)
+
+
+def resize_images_host(x: np.ndarray, height: int, width: int) -> np.ndarray:
+    """numpy `resize_images`: float32 `[B, H, W, 3]` -> float32 `[B, height, width, 3]`."""
+    h, w = x.shape[1:3]
+    if (h, w) == (height, width):
+        return np.asarray(x, np.float32)
+    y = _apply_host(_image_matrix(height, h), _image_matrix(width, w), x)
+    return np.clip(y, 0.0, 255.0).astype(np.float32)
+
+
+def disparity_to_input_host(d: np.ndarray, height: int, width: int) -> np.ndarray:
+    """numpy `disparity_to_input`: float32 `[B, h, w]` -> float32 `[B, height, width]`."""
+    h, w = d.shape[1:3]
+    if (h, w) == (height, width):
+        return np.asarray(d, np.float32)
+    y = _apply_host(_disparity_matrix(height, h), _disparity_matrix(width, w), d) * (width / w)
+    return y.astype(np.float32)

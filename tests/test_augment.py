@@ -177,3 +177,26 @@ def test_driving_dilation():
     b = plain()(dict(s, dilate=True), np.random.default_rng(0))
     np.testing.assert_array_equal(a["left"], b["left"])
     assert (b["disp"] >= a["disp"]).all() and (b["disp"] > a["disp"]).any()
+
+
+def test_training_config_sets_the_scale_range():
+    """train.py's aug_scale reaches the augmentor: a range fixed at log2 1.25 scales
+    every dense sample's disparity by 1.25 (stretch off), the default is the original's."""
+    import dataclasses
+
+    from train.configs.base import TrainConfig
+    from train.train import build_loader
+
+    tc = dataclasses.replace(TrainConfig(), data="synthetic", synth_size=(64, 128), crop=(48, 96), batch=2,
+                             workers=0, aug_scale=(np.log2(1.25), np.log2(1.25)))
+    aug = build_loader(tc, 0).builder.transform
+    assert (aug.min_scale, aug.max_scale) == pytest.approx((np.log2(1.25),) * 2)
+    assert (Augmentor().min_scale, Augmentor().max_scale) == (TrainConfig().aug_scale[0], TrainConfig().aug_scale[1])
+    aug.stretch_prob = 0.0
+    h, w = 64, 128
+    sample = {"left": np.full((h, w, 3), 100, np.uint8), "right": np.full((h, w, 3), 100, np.uint8),
+              "disp": np.full((h, w), 8.0, np.float32), "valid": np.ones((h, w), np.float32),
+              "sparse": False, "dilate": False}
+    out = aug(sample, np.random.default_rng(0))
+    assert out["disp"].shape == (48, 96)
+    np.testing.assert_allclose(out["disp"], 8.0 * 1.25, rtol=1e-5)

@@ -46,6 +46,19 @@ def test_resize_images_is_opencv_inter_cubic_clipped():
     np.testing.assert_allclose(small, cv2.resize(x[0], (42, 30), interpolation=cv2.INTER_AREA), atol=2e-3)
 
 
+def test_host_and_jax_resizes_agree():
+    """predict resizes in numpy, an exported program in jax: the same matrices."""
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0, 255, (2, 37, 53, 3)).astype(np.float32)
+    for size in ((46, 66), (30, 42)):
+        np.testing.assert_allclose(sc.resize_images_host(x, *size), np.asarray(sc.resize_images(x, *size)),
+                                   atol=2e-3)
+    d = rng.uniform(0, 80, (2, 46, 66)).astype(np.float32)
+    for size in ((37, 53), (60, 90)):
+        np.testing.assert_allclose(sc.disparity_to_input_host(d, *size), np.asarray(sc.disparity_to_input(d, *size)),
+                                   atol=1e-4)
+
+
 def test_disparity_comes_back_in_input_pixels():
     """A slanted plane d = 10 + 0.05 x seen at 1.25x is 1.25 d at 1.25 x; brought back
     it is d again. At a non-integer ratio an area footprint's weighted centre sits up to
@@ -83,9 +96,9 @@ def test_predict_composes_the_resizes(tiny_params, scaled_model):
     assert scaled_model.network_size(70, 100) == (88, 125)
     assert scaled_model.padded_shape(70, 100) == (96, 128)
     got = scaled_model.predict(left, right, iters=2)
-    big = [np.asarray(sc.resize_images(x[None], 88, 125))[0] for x in (left, right)]
+    big = [sc.resize_images_host(x[None], 88, 125)[0] for x in (left, right)]
     d_net = plain.predict(*big, iters=2)
-    want = np.asarray(sc.disparity_to_input(d_net[None], 70, 100))[0]
+    want = sc.disparity_to_input_host(d_net[None], 70, 100)[0]
     assert got.shape == (70, 100)
     np.testing.assert_allclose(got, want, atol=1e-5)
     # the estimate is the network size's: 100x200 pads to 128x224 as given, 128x256 at 1.25x

@@ -473,3 +473,9 @@ def test_validate_scores_like_evaluate(tiny_params, tmp_path):
     assert out["val/synthetic/epe"] == pytest.approx(np.mean([r.epe for r in rs]), rel=1e-6)
     assert out["val/synthetic/bad2"] == pytest.approx(np.mean([r.bad for r in rs]), rel=1e-6)
     assert out["val/mean_epe"] == out["val/synthetic/epe"]
+    # at val_input_scale the held-out pairs run as the scaled model's predict runs them
+    scaled = validate(dataclasses.replace(tc, val_input_scale=1.25), params, cfg)
+    model = Model(params, cfg, name="val", input_scale=1.25)
+    rs = [image_metrics(model.predict(s.left, s.right, 2), s.disp, s.valid, 2.0, 192) for s in ds.samples()]
+    assert scaled["val/synthetic/epe"] == pytest.approx(np.mean([r.epe for r in rs]), rel=1e-6)
+    assert scaled["val/synthetic/epe"] != out["val/synthetic/epe"]

@@ -210,7 +210,9 @@ def build_loader(tc, step):
         from train.data.readers import FileDataset, build_mix
 
         source = FileDataset(build_mix(tc.data, tc.roots))
-    return Loader(source, Augmentor(crop=tuple(tc.crop)), tc.batch, tc.seed, tc.workers, state={"step": step})
+    lo, hi = tc.aug_scale
+    aug = Augmentor(crop=tuple(tc.crop), min_scale=float(lo), max_scale=float(hi))
+    return Loader(source, aug, tc.batch, tc.seed, tc.workers, state={"step": step})
 
 
 def validate(tc, params, mcfg):
@@ -223,7 +225,8 @@ def validate(tc, params, mcfg):
     from ps_jax.evaluation import evaluate
     from ps_jax.metrics import MetricAccumulator, protocol_max_disp
 
-    model = Model(params, mcfg.replace(dtype="float32", remat=False), name="val")
+    # at val_input_scale the pair is resized first; max_disp stays the network's own range
+    model = Model(params, mcfg.replace(dtype="float32", remat=False), name="val", input_scale=tc.val_input_scale)
     max_disp = protocol_max_disp(mcfg.max_disp)
     out, epes = {}, []
 

@@ -31,6 +31,7 @@ class TrainConfig:
     synth_length: int = 1_000_000  # scenes per pass over the synthetic set
     synth_style: str = "basic"  # a scene style of train/data/synthetic.py: 'basic' or 'real'
     crop: tuple[int, int] = (384, 768)  # training crop (H W) after the augmentor
+    aug_scale: tuple[float, float] = (-0.2, 0.4)  # log2 range of the augmentor's random scaling (the original's)
     batch: int = 8  # global batch over all devices and hosts
     workers: int = 4  # loader processes per host
     # optimisation (the original: AdamW 2e-4, wd 0.01, OneCycle pct 0.01, clip 1.0)
@@ -55,6 +56,7 @@ class TrainConfig:
     val_sets: tuple[tuple[str, str], ...] = ()  # (eval dataset name, root) pairs of ps_jax.datasets; absent ones skipped
     val_synthetic: int = 0  # held-out synthetic pairs (at the crop size) to validate on
     val_iters: int = 32  # refinement iterations when validating
+    val_input_scale: float = 1.0  # validate on the pairs resized by this (ps_jax.input_scale), as the weights will run
     best_metric: str | None = "val/mean_epe"  # the validation figure that keeps the best checkpoint (lower is better)
     # checkpoints and logs
     ckpt_dir: str = "runs/{name}/checkpoints"  # orbax checkpoints, resumed from when present
