@@ -172,8 +172,11 @@ class Model:
         if tol is not None and not float(tol) >= 0:
             raise ValueError(f"tol must be a number >= 0 (full-res px), got {tol}")
         h, w = left.shape[1:3]
-        self.check_memory(h, w, left.shape[0], max_memory)
         sh, sw = self.network_size(h, w)
+        if min(sh, sw) < MIN_SIZE:
+            raise ValueError(f"at input_scale {self.input_scale:g} a {h}x{w} pair becomes {sh}x{sw}, below the "
+                             f"{MIN_SIZE}x{MIN_SIZE} pixels the network needs")
+        self.check_memory(h, w, left.shape[0], max_memory)
         if (sh, sw) != (h, w):
             left, right = (scaling.resize_images_host(x, sh, sw) for x in (left, right))
         left, crop = pad_images(left)

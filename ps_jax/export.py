@@ -62,6 +62,9 @@ def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32
     cfg = model.config
     # the model's input scale is part of the program: the same resizes as Model.predict
     sh, sw = model.network_size(height, width) if hasattr(model, "network_size") else (height, width)
+    if min(sh, sw) < MIN_SIZE:
+        raise ValueError(f"at input scale {model.input_scale:g} a {height}x{width} input becomes {sh}x{sw}, "
+                         f"below the {MIN_SIZE}x{MIN_SIZE} pixels the network needs")
     (t, b), (l, r) = pad_amounts(sh, sw)
     pad = ((0, 0), (t, b), (l, r), (0, 0))
 

@@ -109,6 +109,18 @@ def test_predict_composes_the_resizes(tiny_params, scaled_model):
     assert d.shape == (70, 100) and used == 1
 
 
+def test_a_pair_the_scale_shrinks_below_64_px_is_refused(tiny_params):
+    from ps_jax import export
+
+    params, cfg = tiny_params
+    half = ps_jax.Model(params, cfg, input_scale=0.5)
+    x = np.zeros((64, 200, 3), np.uint8)
+    with pytest.raises(ValueError, match=r"at input_scale 0.5 a 64x200 pair becomes 32x100, below the 64x64"):
+        half.predict(x, x, iters=1)
+    with pytest.raises(ValueError, match=r"a 64x200 input becomes 32x100"):
+        export.export_model(half, 64, 200)
+
+
 def test_load_model_default_and_explicit_scale(tmp_path):
     m = ps_jax.load_model()
     if not m.trained:
