@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from . import fileio
+from .input_scale import scaled_size
 from .metrics import eval_mask
 
 __all__ = ["color_range", "with_colorbar", "KITTI_LOG_COLORS", "kitti_error_map", "side_by_side",
@@ -108,8 +109,8 @@ def side_by_side(*panels: np.ndarray, gap: int = 4) -> np.ndarray:
 
 
 def scaled_shape(h: int, w: int, scale: float) -> tuple[int, int]:
-    """``(round(h * scale), round(w * scale))``, at least 1 each."""
-    return max(1, int(round(h * scale))), max(1, int(round(w * scale)))
+    """``(round(h * scale), round(w * scale))``, at least 1 each (the input scale's rounding)."""
+    return scaled_size(h, w, scale)
 
 
 def resize_image(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -33,7 +33,7 @@ def check_scale(scale) -> float:
 
 def scaled_size(height: int, width: int, scale: float) -> tuple[int, int]:
     """The size the network sees for an input of `height x width` (rounded to pixels)."""
-    return max(1, round(height * scale)), max(1, round(width * scale))
+    return max(1, int(round(height * scale))), max(1, int(round(width * scale)))
 
 
 @functools.lru_cache(maxsize=None)
