@@ -61,7 +61,7 @@ def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32
         raise ValueError(f"batch and iters must be >= 1, got batch {batch}, iters {iters}")
     cfg = model.config
     # the model's input scale is part of the program: the same resizes as Model.predict
-    sh, sw = model.network_size(height, width) if hasattr(model, "network_size") else (height, width)
+    sh, sw = model.network_size(height, width)
     if min(sh, sw) < MIN_SIZE:
         raise ValueError(f"at input scale {model.input_scale:g} a {height}x{width} input becomes {sh}x{sw}, "
                          f"below the {MIN_SIZE}x{MIN_SIZE} pixels the network needs")
@@ -109,7 +109,7 @@ def save_exported(out, model, height: int, width: int, batch: int = 1, iters: in
     exp = export_model(model, height, width, batch, iters, platforms)
     meta = dict(format=FORMAT, input_shape=[batch, height, width, 3], input_dtype="float32",
                 output_shape=[batch, height, width], iters=iters, dtype=model.config.dtype,
-                input_scale=float(getattr(model, "input_scale", 1.0)),
+                input_scale=model.input_scale,
                 platforms=list(exp.platforms), padding="included (replicate to a multiple of 32, cropped back)",
                 name=getattr(model, "name", "promptstereo"),
                 config=json.loads(config_to_json(model.config)))
