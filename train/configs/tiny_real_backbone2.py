@@ -6,7 +6,7 @@ iterations; nothing frozen, the backbone trained.
 
 Starts from the tiny-real-backbone weights (train/init/ps_jax_tiny_real_backbone.safetensors);
 checkpoints are chosen on its held-out synthetic pairs (val/mean_epe, seed 701), never on
-a real pair. The shipped default weights (ps_jax/weights/ps_jax_tiny_real_backbone2.safetensors)
+a real pair. Its weights (train/init/ps_jax_tiny_real_backbone2.safetensors, the default until tiny-wide)
 are this run's final step, 640: 1.45 px / 9.1 % there against the start's 1.51 / 9.2, and
 1.40 / 8.5 against 1.48 / 8.6 on tiny-real-backbone's held-out pairs.
 

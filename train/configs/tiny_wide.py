@@ -11,9 +11,9 @@ descriptors (2 per group) are the narrowest part of the matching path.
 in the wider model without changing their disparity (train/widen.py), so the run starts
 where the default is; then tiny-real-backbone2's recipe (192x384 crops, up to 90 px,
 nothing frozen, the backbone trained). Checkpoints are chosen on held-out synthetic pairs
-(val/mean_epe, seed 901), never on a real pair. The shipped default weights
-(ps_jax/weights/ps_jax_tiny_wide.safetensors) are this run's final step, 640: 1.10 px / 7.1 %
-there against the start's 1.14 / 7.5 (92 minutes at 0.12 steps/s on a 2-core CPU).
+(val/mean_epe, seed 901), never on a real pair. Its final step, 640 (1.10 px / 7.1 %
+there against the start's 1.14 / 7.5; 92 minutes at 0.12 steps/s on a 2-core CPU), was the
+shipped default until tiny-wide-large continued it (train/init/ps_jax_tiny_wide.safetensors).
 
     python train/train.py --config tiny-wide
 """

@@ -5,7 +5,7 @@ factor (log2 range -0.2..0.4 -> 0.12..0.72, 1.09x..1.65x), widens the cost volum
 160 px the package uses, and validates on held-out synthetic pairs enlarged 1.25x.
 Everything else is tiny-wide's recipe (192x384 crops of 240x480 scenes up to 90 px).
 
-Starts from the tiny-wide weights (the default, ps_jax/weights/ps_jax_tiny_wide.safetensors); checkpoints
+Starts from the tiny-wide weights (train/init/ps_jax_tiny_wide.safetensors); checkpoints
 are chosen on held-out synthetic pairs (seed 1001 and the earlier runs' sets, at 1.25x),
 never on a real pair.
 
@@ -19,7 +19,7 @@ from train.configs.tiny_wide import CONFIG as WIDE
 CONFIG = dataclasses.replace(
     WIDE,
     name="tiny-wide-scaled",
-    init="ps_jax/weights/ps_jax_tiny_wide.safetensors",  # the default weights themselves
+    init="train/init/ps_jax_tiny_wide.safetensors",  # the tiny-wide weights (the default before the tenth run)
     widen=False,
     max_disp=160,
     aug_scale=(0.12, 0.72),
