@@ -18,7 +18,7 @@ MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
 DEFAULT_WEIGHTS = "ps_jax_tiny_wide.safetensors"
 # The default weights run on the pair enlarged 1.25x: on held-out synthetic pairs (112,
 # five seeds) EPE 0.96 px / Bad-2 5.3 % against 1.16 / 6.6 at 1x and 0.99 / 5.8 at 1.5x;
-# on 240 pairs 1.375x ties (1.03 / 5.42 against 1.04 / 5.49) at 1.21x the pixels
+# on 240 pairs 1.375x ties (1.03 / 5.42 against 1.04 / 5.50) at 1.21x the pixels
 DEFAULT_WEIGHTS_INPUT_SCALE = 1.25
 # Their cost-volume range in the network's pixels: 160 at 1.25x, the range they were
 # last trained with (train/configs/tiny_wide_large.py), 128 px of the input
