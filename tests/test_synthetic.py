@@ -174,3 +174,36 @@ def test_unknown_style_is_named():
 
     with pytest.raises(ValueError, match="unknown scene style 'photo'.*basic"):
         SyntheticStereo(64, 128, style="photo")
+
+
+def test_far_style_reaches_small_disparities_and_stays_in_range():
+    from train.data.synthetic import SceneStyle
+
+    # the geometry of the "real" style (its photometric parts would blur the warp check)
+    geo = lambda far_prob: SceneStyle(curve_prob=0.3, thin_prob=0.12, far_prob=far_prob)
+    span, lo = 40.0, 2.0
+    near_end = lambda s: (s["disp"] < lo + 0.15 * span).mean()  # share of pixels in the far 15 % of the range
+    real = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=12, seed=5, noise=0.0, gain=0.0,
+                           style=geo(0.0))
+    far = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=12, seed=5, noise=0.0, gain=0.0,
+                          style=geo(1.0))
+    shares_real, shares_far = [], []
+    for i in range(12):
+        a, b = real[i], far[i]
+        assert b["disp"].min() >= lo - 1e-4 and b["disp"].max() <= lo + span + 1e-4
+        v = b["valid"] > 0
+        err = np.abs(warp_right(b["right"], b["disp"]) - b["left"].astype(np.float32)).mean(-1)
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+        shares_real.append(near_end(a))
+        shares_far.append(near_end(b))
+    # every far scene shows its background at the far end; the "real" ones hardly ever do
+    assert min(shares_far) > 0.25 and np.mean(shares_far) > 0.5, shares_far
+    assert np.mean(shares_real) < 0.02, shares_real
+    # the named style draws far backgrounds for about half the scenes
+    named = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=40, seed=5, style="far")
+    n_far = sum(near_end(named[i]) > 0.3 for i in range(40))
+    assert 10 <= n_far <= 30, n_far
+    # far_prob 0 draws nothing extra: the scene is the one without the field
+    plain = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=2, seed=5, noise=0.0, gain=0.0,
+                            style=SceneStyle(curve_prob=0.3, thin_prob=0.12))[1]
+    assert np.array_equal(plain["left"], real[1]["left"]) and np.array_equal(plain["disp"], real[1]["disp"])

@@ -229,7 +229,10 @@ class SceneStyle:
     (0.6..2.5 px wide, like cables, spokes, railings); blur: largest Gaussian defocus
     sigma in px (each view its own, within 20 %); gamma: largest per-view gamma change;
     channel_gain: largest per-view, per-channel gain change (colour balance); noise_min:
-    the sensor-noise std is drawn from [noise_min, noise] per pair when set.
+    the sensor-noise std is drawn from [noise_min, noise] per pair when set; far_prob:
+    share of scenes whose background lies at the range's far end, as a distant wall or
+    sky does (three corners drawn within 15 % of the span above dmin, lifted where the
+    fourth would fall below dmin), where otherwise it starts 15 % into the range.
     """
 
     curve_prob: float = 0.0
@@ -238,12 +241,16 @@ class SceneStyle:
     gamma: float = 0.0
     channel_gain: float = 0.0
     noise_min: float | None = None
+    far_prob: float = 0.0
 
 
-# named styles: "basic" is what the first default weights were trained on
+# named styles: "basic" is what the first default weights were trained on; "far" is "real"
+# with half the backgrounds distant (real scenes reach small disparities; "real" rarely does)
 STYLES = {
     "basic": SceneStyle(),
     "real": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3),
+    "far": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
+                      far_prob=0.5),
 }
 
 
@@ -336,6 +343,11 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
     q = 0.15 * span
     # background disparity at three corners; the fourth stays within [dmin, dmin+0.45 span]
     u00, u10, u01 = rng.uniform(dmin + q, dmin + 2 * q, 3)
+    # the style's draw comes only when it is on, so other scenes stay as they were
+    if style.far_prob > 0 and rng.random() < style.far_prob:
+        u00, u10, u01 = rng.uniform(dmin, dmin + q, 3)
+        lift = max(dmin - (u10 + u01 - u00), 0.0)  # the fourth corner stays in range too
+        u00, u10, u01 = u00 + lift, u10 + lift, u01 + lift
     b = (u10 - u00) / w
     c = (u01 - u00) / h
     if integer:
