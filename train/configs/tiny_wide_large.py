@@ -10,10 +10,11 @@ on a 2-core CPU against tiny-wide's 8.
 Starts from the tiny-wide weights (the default before this run, kept as
 train/init/ps_jax_tiny_wide.safetensors); checkpoints are validated at the package's input
 scale, 1.25x, on held-out synthetic pairs of this size (seed 1201) and chosen on those and
-the earlier runs' held-out sets, never on a real pair. The shipped default weights
-(ps_jax/weights/ps_jax_tiny_wide.safetensors) are this run stopped after step 160 of the
-480-step schedule and finished on a 320-step one (about 105 minutes at 0.04-0.07 steps/s on
-a 2-core CPU, partly beside other jobs): on its held-out pairs 0.63 px / 2.2 % against the start's 0.74 / 2.6.
+the earlier runs' held-out sets, never on a real pair. Its weights, this run
+stopped after step 160 of the 480-step schedule and finished on a 320-step one (about 105
+minutes at 0.04-0.07 steps/s on a 2-core CPU, partly beside other jobs; on its held-out pairs
+0.63 px / 2.2 % against the start's 0.74 / 2.6), were the shipped default until
+tiny-wide-far continued them (train/init/ps_jax_tiny_wide_large.safetensors).
 
     python train/train.py --config tiny-wide-large --stop_step=160
     python train/train.py --config tiny-wide-large --total_steps=320 --allow_config_change True
