@@ -203,7 +203,9 @@ def test_far_style_reaches_small_disparities_and_stays_in_range():
     named = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=40, seed=5, style="far")
     n_far = sum(near_end(named[i]) > 0.3 for i in range(40))
     assert 10 <= n_far <= 30, n_far
-    # far_prob 0 draws nothing extra: the scene is the one without the field
-    plain = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=2, seed=5, noise=0.0, gain=0.0,
-                            style=SceneStyle(curve_prob=0.3, thin_prob=0.12))[1]
-    assert np.array_equal(plain["left"], real[1]["left"]) and np.array_equal(plain["disp"], real[1]["disp"])
+    # far_prob 0 draws nothing extra: a "real" scene is the one the generator gave before the
+    # field existed, so the earlier held-out sets stay valid (geometry only: the colours pass
+    # through OpenCV's blur, whose last bit may differ between CPUs)
+    s = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=2, seed=5, style="real")[1]
+    got = (round(float(s["disp"].astype(np.float64).sum()), 3), int(s["valid"].sum()))
+    assert got == (102807.348, 7022), got
