@@ -1,5 +1,7 @@
 """Procedural stereo: the right view warped by the GT disparity gives back the left."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -209,3 +211,41 @@ def test_far_style_reaches_small_disparities_and_stays_in_range():
     s = SyntheticStereo(64, 128, min_disp=lo, max_disp=lo + span, length=2, seed=5, style="real")[1]
     got = (round(float(s["disp"].astype(np.float64).sum()), 3), int(s["valid"].sum()))
     assert got == (102807.348, 7022), got
+
+
+def test_holes_style_shows_the_layers_behind_through_its_shapes():
+    from train.data.synthetic import STYLES, SceneStyle, _make_scene
+
+    # every shape perforated: each one covers part of its outline and leaves the rest to what is behind
+    geo = SceneStyle(hole_prob=1.0)
+    solid = {"ring": "ellipse", "frame": "rect", "grid": "rect"}
+    kinds, open_shares = set(), []
+    yy, xx = np.mgrid[0:96, 0:192]
+    x, y = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
+    for seed in range(6):
+        for lay in _make_scene(np.random.default_rng(seed), 96, 192, 0.0, 40.0, 6, style=geo)[1:]:
+            kind = lay.shape[0]
+            kinds.add(kind)
+            outline = dataclasses.replace(lay, shape=(solid[kind],) + lay.shape[1:]).inside(x, y)
+            covered = lay.inside(x, y)
+            assert not (covered & ~outline).any(), kind  # nothing outside the outline
+            if outline.sum() > 200:
+                open_shares.append((kind, 1 - covered.sum() / outline.sum()))
+    assert kinds == {"ring", "frame", "grid"}, kinds
+    for kind, share in open_shares:
+        assert 0.02 < share < 0.995, (kind, share)
+    # the rendered scenes: the background shows inside the shapes, and the views still match
+    ds = SyntheticStereo(96, 192, max_disp=40, length=6, seed=3, noise=0.0, gain=0.0, style=geo)
+    for i in range(6):
+        s = ds[i]
+        assert s["disp"].min() >= -1e-4 and s["disp"].max() <= 40 + 1e-4
+        v = s["valid"] > 0
+        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+    # the named style is "far" with about a third of the shapes perforated (hole_prob 0 draws
+    # nothing extra: the "real" scene pinned in the test above would change)
+    named = [lay.shape[0] for seed in range(20)
+             for lay in _make_scene(np.random.default_rng(seed), 96, 192, 0.0, 40.0, 6, style=STYLES["holes"])[1:]]
+    share = np.mean([k in solid for k in named])
+    assert 0.2 < share < 0.5, share
+    assert STYLES["holes"] == dataclasses.replace(STYLES["far"], hole_prob=STYLES["holes"].hole_prob)

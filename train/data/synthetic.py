@@ -1,7 +1,8 @@
 """Procedural stereo pairs with exact ground truth.
 
 A scene is a slanted background plane plus several textured layers
-(rectangles, ellipses, star polygons), each a plane in disparity space
+(rectangles, ellipses, star polygons; in some styles rings, frames and lattices
+that the layers behind show through), each a plane in disparity space
 ``d(x, y) = a + b*x + c*y`` over a shape drawn in left-image coordinates.
 Every surface carries a continuous texture ``T(x, y)`` in those coordinates,
 so both views are point samples of the same functions:
@@ -232,7 +233,10 @@ class SceneStyle:
     the sensor-noise std is drawn from [noise_min, noise] per pair when set; far_prob:
     share of scenes whose background lies at the range's far end, as a distant wall or
     sky does (three corners drawn within 15 % of the span above dmin, lifted where the
-    fourth would fall below dmin), where otherwise it starts 15 % into the range.
+    fourth would fall below dmin), where otherwise it starts 15 % into the range;
+    hole_prob: share of the other shapes that are perforated, so the surfaces behind show
+    through them as through a wheel's rim, a window frame, a shelf or a fence: a ring, a
+    frame, or a lattice of bars 1.5-6 px wide.
     """
 
     curve_prob: float = 0.0
@@ -242,15 +246,19 @@ class SceneStyle:
     channel_gain: float = 0.0
     noise_min: float | None = None
     far_prob: float = 0.0
+    hole_prob: float = 0.0
 
 
 # named styles: "basic" is what the first default weights were trained on; "far" is "real"
-# with half the backgrounds distant (real scenes reach small disparities; "real" rarely does)
+# with half the backgrounds distant (real scenes reach small disparities; "real" rarely does);
+# "holes" is "far" with a third of the shapes perforated (real objects are not solid discs)
 STYLES = {
     "basic": SceneStyle(),
     "real": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3),
     "far": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
                       far_prob=0.5),
+    "holes": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
+                        far_prob=0.5, hole_prob=0.33),
 }
 
 
@@ -317,6 +325,17 @@ class _Layer:
             hit = u * u + v * v <= 1.0
         elif kind == "rect":
             hit = (np.abs(u) <= 1.0) & (np.abs(v) <= 1.0)
+        elif kind == "ring":  # extra: the hole's radius as a share of the outer one
+            rr = u * u + v * v
+            hit = (rr <= 1.0) & (rr >= extra * extra)
+        elif kind in ("frame", "grid"):  # extra: (bar width px, lattice period px, phase u, phase v)
+            bw, period, pu, pv = extra
+            lu, lv = u * rx, v * ry  # shape coordinates in pixels
+            hit = (np.abs(lu) <= rx) & (np.abs(lv) <= ry)
+            bar = (np.abs(lu) >= rx - bw) | (np.abs(lv) >= ry - bw)
+            if kind == "grid":
+                bar |= ((lu - pu) % period < bw) | ((lv - pv) % period < bw)
+            hit &= bar
         else:
             # star polygon: find the sector, then test against its edge a->b
             angles, radii = extra
@@ -373,10 +392,21 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
         if thin:
             # a long bar a pixel or two wide (half-width 0.3..1.25 px)
             kind, rx, ry = "rect", float(rng.uniform(0.15, 0.6) * w), float(rng.uniform(0.3, 1.25))
+        holed = not thin and style.hole_prob > 0 and rng.random() < style.hole_prob
         cx = rng.uniform(-0.1 * w, 1.1 * w)
         cy = rng.uniform(-0.1 * h, 1.1 * h)
         ang = rng.uniform(0, np.pi)
         extra = None
+        if holed:
+            kind = str(rng.choice(["ring", "frame", "grid"]))
+            # big enough that the hole shows what is behind it
+            rx, ry = max(rx, 0.08 * h), max(ry, 0.08 * h)
+            bw = float(rng.uniform(1.5, 6.0))
+            if kind == "ring":
+                extra = float(rng.uniform(0.55, 0.92))
+            else:
+                period = float(rng.uniform(3.0, 8.0) * bw)
+                extra = (bw, period, float(rng.uniform(0, period)), float(rng.uniform(0, period)))
         if kind == "poly":
             nv = int(rng.integers(4, 10))
             # jittered angles keep every gap below pi, so the polygon stays star-shaped
