@@ -1,0 +1,27 @@
+"""The default weights taught perforated objects: every shape of the earlier scenes is
+solid, so a surface inside an object's outline always belongs to it, while real objects
+have holes the background shows through (a wheel's rim and spokes, a chair's back, a
+shelf, a fence). The "holes" style is "far" with a third of the shapes a ring, a frame or
+a lattice of bars 1.5-6 px wide; everything else is tiny-wide-far's recipe.
+
+Starts from the eleventh run's weights (train/init/ps_jax_tiny_wide_far.safetensors);
+checkpoints are validated at 1.25x on held-out "holes" pairs of the crop size (seed
+2401) and chosen on those and the earlier held-out sets, never on a real pair.
+
+    python train/train.py --config tiny-wide-holes
+"""
+
+import dataclasses
+
+from train.configs.tiny_wide_far import CONFIG as FAR
+
+CONFIG = dataclasses.replace(
+    FAR,
+    name="tiny-wide-holes",
+    init="train/init/ps_jax_tiny_wide_far.safetensors",  # the eleventh run's weights (the default before this run)
+    synth_style="holes",
+    seed=2400,  # new scenes and augmentations (held-out pairs: seed + 1)
+    total_steps=200,
+    val_every=100,
+    ckpt_every=40,
+)
