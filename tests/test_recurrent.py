@@ -159,23 +159,31 @@ def test_predict_tol_returns_iterations():
 
 
 @functools.lru_cache(maxsize=None)
-def _train_step(cfg):
+def _train_step(cfg, frozen):
+    """The step with the `frozen` top-level params held constant."""
     from train.step import StepConfig, make_step
-    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, max_disp=64, unroll=True, freeze=())
+    sc = StepConfig(lr=1e-3, constant_lr=True, iters=2, max_disp=64, unroll=True, freeze=frozen)
     return sc, fast_jit(make_step(cfg, sc))
 
 
 @pytest.mark.parametrize("name", VARIANTS)
 def test_variant_trains(name):
-    """Six optimizer steps on one fixed batch: the loss is finite and goes down."""
+    """Seven optimizer steps of the recurrent unit alone on one fixed batch: the loss is
+    finite and goes down. The encoder, every variant's same, stays frozen (it trains in
+    test_train_step.py), so the compiled step holds no gradient of it: a third of the
+    compile time."""
     from train.step import init_state
     cfg = _micro(name)
-    sc, step = _train_step(_structural(cfg))
+    params = _params(name, 1)
+    sc, step = _train_step(_structural(cfg), tuple(sorted(k for k in params if k != "update_block")))
     left, right, disp = _pair(b=2)
     batch = {"left": left, "right": right, "disp": disp, "valid": np.ones_like(disp)}
-    state, const = init_state(_params(name, 1), cfg, sc)
+    state, const = init_state(params, cfg, sc)
+    trained = set(traverse_util.flatten_dict(state.params))
+    unit = {k for k in traverse_util.flatten_dict(params) if k[0] == "update_block"}
+    assert trained <= unit and len(trained) > 0.8 * len(unit), (len(trained), len(unit))
     losses = []
-    for _ in range(6):
+    for _ in range(7):
         state, m = step(state, const, batch)
         losses.append(float(m["loss"]))
     assert np.all(np.isfinite(losses)), losses

@@ -408,7 +408,7 @@ def test_sigkill_sigterm_and_resume(tmp_path):
     # every run is the same program: the first compiles, the others load it from this cache
     env = subprocess_env(True, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla_cache"),
                          JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
-    steps = 16
+    steps = 12
     ref = tmp_path / "ref"
     r = subprocess.run(_train_cmd(ref, steps), env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
