@@ -15,6 +15,17 @@ def warp_right(right, disp):
     ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
     return cv2.remap(right.astype(np.float32), xs, np.ascontiguousarray(ys), cv2.INTER_LINEAR)
 
+def assert_views_match(ds, lo, hi):
+    """Every pair of ``ds``: disparities within [lo, hi], and the right view warped by
+    them gives back the left one on the valid pixels (median error < 2 grey levels)."""
+    for i in range(len(ds)):
+        s = ds[i]
+        assert s["disp"].min() >= lo - 1e-4 and s["disp"].max() <= hi + 1e-4
+        v = s["valid"] > 0
+        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
+        assert np.median(err[v]) < 2.0, np.median(err[v])
+
+
 
 def test_warp_reproduces_left():
     ds = SyntheticStereo(96, 192, max_disp=32, length=10, seed=1, noise=0.0, gain=0.0)
@@ -154,12 +165,7 @@ def test_real_style_scenes_stay_in_range_and_match():
         thin += sum(lay.shape is not None and lay.shape[4] < 1.3 for lay in layers)
     assert curved >= 8 and thin >= 2, (curved, thin)
     ds = SyntheticStereo(96, 192, max_disp=40, length=4, seed=3, noise=0.0, gain=0.0, style=geo)
-    for i in range(4):
-        s = ds[i]
-        assert s["disp"].min() >= -1e-4 and s["disp"].max() <= 40 + 1e-4
-        v = s["valid"] > 0
-        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
-        assert np.median(err[v]) < 2.0, np.median(err[v])
+    assert_views_match(ds, 0.0, 40.0)
     # the full style: blur, gamma and colour balance make the views differ more, the geometry is the same
     full = SyntheticStereo(96, 192, max_disp=40, length=4, seed=3, noise=0.0, gain=0.0, style="real")
     a, b = ds[1], full[1]
@@ -235,13 +241,8 @@ def test_holes_style_shows_the_layers_behind_through_its_shapes():
     for kind, share in open_shares:
         assert 0.02 < share < 0.995, (kind, share)
     # the rendered scenes: the background shows inside the shapes, and the views still match
-    ds = SyntheticStereo(96, 192, max_disp=40, length=6, seed=3, noise=0.0, gain=0.0, style=geo)
-    for i in range(6):
-        s = ds[i]
-        assert s["disp"].min() >= -1e-4 and s["disp"].max() <= 40 + 1e-4
-        v = s["valid"] > 0
-        err = np.abs(warp_right(s["right"], s["disp"]) - s["left"].astype(np.float32)).mean(-1)
-        assert np.median(err[v]) < 2.0, np.median(err[v])
+    assert_views_match(SyntheticStereo(96, 192, max_disp=40, length=6, seed=3, noise=0.0, gain=0.0, style=geo),
+                       0.0, 40.0)
     # the named style is "far" with about a third of the shapes perforated (hole_prob 0 draws
     # nothing extra: the "real" scene pinned in the test above would change)
     named = [lay.shape[0] for seed in range(20)

@@ -23,5 +23,4 @@ CONFIG = dataclasses.replace(
     seed=2400,  # new scenes and augmentations (held-out pairs: seed + 1)
     total_steps=200,
     val_every=100,
-    ckpt_every=40,
 )
