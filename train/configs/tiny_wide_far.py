@@ -9,7 +9,8 @@ half the backgrounds from the range's far end; everything else is tiny-wide-larg
 Starts from the tenth run's weights (train/init/ps_jax_tiny_wide_large.safetensors);
 checkpoints are validated at 1.25x on held-out "far" pairs of the crop size (seed 2201)
 and chosen on those and the earlier held-out "real" sets, never on a real pair. Its final
-step is the shipped default (ps_jax/weights/ps_jax_tiny_wide.safetensors; 240 steps, about
+step was the shipped default until tiny-wide-holes continued it (now
+train/init/ps_jax_tiny_wide_far.safetensors; 240 steps, about
 90 minutes at 0.04-0.05 steps/s on a 2-core CPU): on the distant-background pairs 1.96 px /
 7.4 % against the start's 3.93 / 14.7 (under 5 px: a median +0.76 px, 14.7 % Bad-2), on the
 240 earlier "real" pairs 1.04 / 5.24 against 1.02 / 5.46.
