@@ -235,8 +235,8 @@ class SceneStyle:
     sky does (three corners drawn within 15 % of the span above dmin, lifted where the
     fourth would fall below dmin), where otherwise it starts 15 % into the range;
     hole_prob: share of the other shapes that are perforated, so the surfaces behind show
-    through them as through a wheel's rim, a window frame, a shelf or a fence: a ring, a
-    frame, or a lattice of bars 1.5-6 px wide.
+    through them as through a wheel's rim, a window frame, a shelf or a fence: a ring (its
+    rim 8-45 % of its radius), or a frame or a lattice of bars 1.5-6 px wide.
     """
 
     curve_prob: float = 0.0
@@ -401,7 +401,7 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
             kind = str(rng.choice(["ring", "frame", "grid"]))
             # big enough that the hole shows what is behind it
             rx, ry = max(rx, 0.08 * h), max(ry, 0.08 * h)
-            bw = float(rng.uniform(1.5, 6.0))
+            bw = float(rng.uniform(1.5, 6.0))  # drawn for rings too: the stream the recipe trained on
             if kind == "ring":
                 extra = float(rng.uniform(0.55, 0.92))
             else:
