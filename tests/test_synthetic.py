@@ -250,3 +250,40 @@ def test_holes_style_shows_the_layers_behind_through_its_shapes():
     share = np.mean([k in solid for k in named])
     assert 0.2 < share < 0.5, share
     assert STYLES["holes"] == dataclasses.replace(STYLES["far"], hole_prob=STYLES["holes"].hole_prob)
+
+
+def test_floor_style_puts_the_scene_on_a_plain_ground_plane():
+    from train.data.synthetic import STYLES, SceneStyle, _make_scene, _Plain
+
+    geo = SceneStyle(floor_prob=1.0)
+    h, w, lo, hi = 96, 192, 0.0, 40.0
+    yy, xx = np.mgrid[0:h, 0:w]
+    x, y = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
+    for seed in range(8):
+        layers = _make_scene(np.random.default_rng(seed), h, w, lo, hi, 5, style=geo)
+        back, floor = layers[0], layers[1]
+        on = floor.inside(x, y)
+        # below a horizon 35-75 % down the frame, everything from there to the bottom row
+        rows = np.nonzero(on.reshape(h, w).any(1))[0]
+        assert 0.3 * h < rows[0] < 0.8 * h and rows[-1] == h - 1, rows[[0, -1]]
+        d = floor.disp(x[on], y[on])
+        assert d.min() >= lo - 1e-6 and d.max() <= hi + 1e-6
+        # rising towards the camera down the frame, from no further than the wall behind
+        assert floor.c > 0 and abs(floor.b) < 0.06
+        top = np.nonzero(on.reshape(h, w)[:, w // 2])[0][0]  # the horizon in the middle column
+        assert floor.disp(w // 2, top) >= back.disp(w // 2, top) - 0.3
+        # plain and shaded: its texture varies less than the surface it was made from
+        assert isinstance(floor.texture, _Plain)
+        plain, raw = floor.texture(x, y), floor.texture.texture(x, y)
+        assert plain.std(0).max() < 0.61 * raw.std(0).max() + 1e-3
+        assert plain.mean() <= raw.mean() + 1e-3
+        # every object stands on it: its centre no further than the floor under its lowest row
+        for lay in layers[2:]:
+            cx, cy, ry = lay.shape[1], lay.shape[2], lay.shape[4]
+            assert lay.disp(cx, cy) >= min(floor.disp(cx, min(cy + ry, h - 1.0)), hi) - 1e-6
+    assert_views_match(SyntheticStereo(h, w, max_disp=hi, length=6, seed=5, noise=0.0, gain=0.0, style=geo), lo, hi)
+    # the named style is "holes" with half the scenes on a floor; floor_prob 0 draws nothing extra
+    assert STYLES["floor"] == dataclasses.replace(STYLES["holes"], floor_prob=0.5)
+    floors = [isinstance(_make_scene(np.random.default_rng(s), h, w, lo, hi, 3, style=STYLES["floor"])[1].texture, _Plain)
+              for s in range(40)]
+    assert 0.3 < np.mean(floors) < 0.7, np.mean(floors)

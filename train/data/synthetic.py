@@ -236,7 +236,12 @@ class SceneStyle:
     fourth would fall below dmin), where otherwise it starts 15 % into the range;
     hole_prob: share of the other shapes that are perforated, so the surfaces behind show
     through them as through a wheel's rim, a window frame, a shelf or a fence: a ring (its
-    rim 8-45 % of its radius), or a frame or a lattice of bars 1.5-6 px wide.
+    rim 8-45 % of its radius), or a frame or a lattice of bars 1.5-6 px wide;
+    floor_prob: share of scenes with a ground plane (a floor, a road) from a horizon row
+    (35-75 % down the frame, tilted up to 0.08 rad) to the bottom, its disparity rising
+    from the background's at the horizon towards the range's near end (at most 0.6 px per
+    row) and its texture plain and shaded (contrast 15-60 %, brightness 40-100 % of the
+    surface's), as concrete or tarmac under objects is.
     """
 
     curve_prob: float = 0.0
@@ -247,11 +252,13 @@ class SceneStyle:
     noise_min: float | None = None
     far_prob: float = 0.0
     hole_prob: float = 0.0
+    floor_prob: float = 0.0
 
 
 # named styles: "basic" is what the first default weights were trained on; "far" is "real"
 # with half the backgrounds distant (real scenes reach small disparities; "real" rarely does);
-# "holes" is "far" with a third of the shapes perforated (real objects are not solid discs)
+# "holes" is "far" with a third of the shapes perforated (real objects are not solid discs);
+# "floor" is "holes" with half the scenes standing on a plain, shaded ground plane
 STYLES = {
     "basic": SceneStyle(),
     "real": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3),
@@ -259,6 +266,8 @@ STYLES = {
                       far_prob=0.5),
     "holes": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
                         far_prob=0.5, hole_prob=0.33),
+    "floor": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
+                        far_prob=0.5, hole_prob=0.33, floor_prob=0.5),
 }
 
 
@@ -351,7 +360,7 @@ class _Layer:
 
 def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, photos=None, photo_prob=0.5,
                 style=STYLES["basic"]):
-    """Background plane then ``n_layers`` shapes; list of _Layer.
+    """Background plane (then a floor, by the style) then ``n_layers`` shapes; list of _Layer.
 
     slant: largest |dd/dx|, |dd/dy| of a layer; integer: frontal planes at whole
     disparities (a check case where views match without interpolation); photos:
@@ -381,6 +390,10 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
         return _make_texture(rng, extent_h, extent_w, ox, oy)
 
     layers = [_Layer(u00, b, c, None, texture())]
+    floor = None
+    if style.floor_prob > 0 and not integer and rng.random() < style.floor_prob:
+        floor = _floor(rng, h, w, dmin, dmax, layers[0], texture())
+        layers.append(floor)
     for _ in range(n_layers):
         kind = rng.choice(["ellipse", "rect", "poly"], p=[0.3, 0.35, 0.35])
         # sizes from small props to half the frame
@@ -414,6 +427,9 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
             angles[0] = 0.0  # sector search needs a vertex at angle 0
             extra = (angles, rng.uniform(0.5, 1.0, nv))
         d0 = rng.uniform(dmin + 0.2 * span, dmax)
+        if floor is not None:
+            # objects stand on the floor: at least its disparity at the shape's lowest row
+            d0 = max(d0, min(float(floor.disp(cx, min(cy + ry, h - 1.0))), dmax))
         # slant limited so that the plane stays in [dmin, dmax] over the shape
         room = max(min(d0 - dmin, dmax - d0), 0.0)
         reach = max(rx, ry) * 1.5
@@ -430,6 +446,38 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
         tex = texture()
         layers.append(_Layer(a, lb, lc, (kind, cx, cy, rx, ry, ang, extra), tex, q, cx, cy))
     return layers
+
+
+@dataclass
+class _Plain:
+    """A texture with its contrast cut and its brightness lowered about its mean colour."""
+
+    texture: object
+    mean: np.ndarray  # float32 [3]
+    contrast: float
+    gain: float
+
+    def __call__(self, x, y):
+        return self.gain * (self.mean + self.contrast * (self.texture(x, y) - self.mean))
+
+
+def _floor(rng, h, w, dmin, dmax, back, tex):
+    """The ground plane of SceneStyle.floor_prob over background ``back``; a _Layer."""
+    yh = float(rng.uniform(0.35, 0.75) * h)
+    ang = float(rng.uniform(-0.08, 0.08))
+    ca, sa = np.cos(ang), np.sin(ang)
+    # s: distance below the horizon along the tilted vertical; the disparity is dh + g s
+    dh = min(float(back.disp(w / 2, yh)) + float(rng.uniform(0.0, 0.1)) * (dmax - dmin), dmax)
+    s_max = max(-(x - w / 2) * sa + (h - 1 - yh) * ca for x in (0.0, w - 1.0))
+    target = float(rng.uniform(dh + 0.3 * (dmax - dh), dmax))
+    g = min((target - dh) / s_max, 0.6)
+    b, c = -g * sa, g * ca
+    big = 2.0 * (h + w)  # a square whose top edge is the horizon and which covers the frame below it
+    shape = ("rect", w / 2 - big * sa, yh + big * ca, big, big, ang, None)
+    gy, gx = np.mgrid[0:h:8, 0:w:8]
+    mean = tex(gx.ravel().astype(np.float64), gy.ravel().astype(np.float64)).mean(0)
+    plain = _Plain(tex, mean.astype(np.float32), float(rng.uniform(0.15, 0.6)), float(rng.uniform(0.4, 1.0)))
+    return _Layer(dh - b * (w / 2) - c * yh, b, c, shape, plain)
 
 
 def _front(layers, xs_of, y):
