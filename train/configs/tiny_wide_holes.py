@@ -7,8 +7,9 @@ a lattice of bars 1.5-6 px wide; everything else is tiny-wide-far's recipe.
 Starts from the eleventh run's weights (train/init/ps_jax_tiny_wide_far.safetensors);
 checkpoints are validated at 1.25x on held-out "holes" pairs of the crop size (seed
 2401) and chosen on those and the earlier held-out sets, never on a real pair. Its final
-step is the shipped default (ps_jax/weights/ps_jax_tiny_wide.safetensors; 200 steps, 66
-minutes at 0.05 steps/s on a 2-core CPU): on held-out "holes" pairs 1.85 px / 9.0 % against
+step was the shipped default until tiny-wide-floor continued it (now
+train/init/ps_jax_tiny_wide_holes.safetensors; 200 steps, 66 minutes at 0.05 steps/s on a
+2-core CPU): on held-out "holes" pairs 1.85 px / 9.0 % against
 the start's 2.11 / 9.9 (seed 2501, 24 of 192x384), on its own 16 (256x512) 1.90 / 7.4
 against 2.01 / 9.0, on the 240 earlier "real" pairs 1.02 / 5.24 against 1.04 / 5.24.
 
