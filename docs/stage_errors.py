@@ -34,15 +34,21 @@ from ps_jax.examples import load_motorcycle
 from ps_jax.model import forward
 
 
-def stage_disparities(model, left, right, iters):
-    """uint8 `[H,W,3]` pair -> ({stage: float32 `[H,W]` disparity in input px}, mean confidence)."""
+def staged_forward(model, iters):
+    """One jitted forward with every stage's output, compiled once per padded size."""
+    return jax.jit(lambda p, a, b: forward(p, model.config, a, b, iters, train=True, intermediates=True))
+
+
+def stage_disparities(model, run, left, right, iters):
+    """uint8 `[H,W,3]` pair -> ({stage: float32 `[H,W]` disparity in input px}, mean confidence).
+
+    run: `staged_forward(model, iters)`."""
     h, w = left.shape[:2]
     sh, sw = model.network_size(h, w)
     pair = [x[None] for x in (left, right)]
     if (sh, sw) != (h, w):
         pair = [scaling.resize_images_host(x, sh, sw) for x in pair]
     (lp, crop), (rp, _) = (api.pad_images(x) for x in pair)
-    run = jax.jit(lambda p, a, b: forward(p, model.config, a, b, iters, train=True, intermediates=True))
     out = run(model.params, lp, rp)
     st = out["stages"]
     ph, pw = lp.shape[1:3]
@@ -64,8 +70,9 @@ def stage_disparities(model, left, right, iters):
 def bad2_rows(model, pairs, iters):
     """pairs: [(left, right, gt, scored mask)] -> ({stage: Bad-2 % over all scored pixels}, mean confidence)."""
     errs, confs = {}, []
+    run = staged_forward(model, iters)
     for left, right, gt, keep in pairs:
-        stages, conf = stage_disparities(model, left, right, iters)
+        stages, conf = stage_disparities(model, run, left, right, iters)
         confs.append(conf)
         for name, d in stages.items():
             errs.setdefault(name, []).append(np.abs(d - gt)[keep])
