@@ -55,6 +55,12 @@ def test_average_refuses_what_makes_no_average(tmp_path, capsys):
     np.testing.assert_array_equal(mean["a"]["w"], np.full((2, 3), 0.75, np.float32))
 
 
+def test_average_refuses_a_depth_anything_checkpoint(tiny_dir, tmp_path, capsys):
+    out = tmp_path / "x.safetensors"
+    assert main([str(tiny_dir / "depth_anything_v2_tiny.pth"), str(REAL), "--out", str(out)]) == 2
+    assert "a Depth Anything V2 checkpoint" in capsys.readouterr().err and not out.exists()
+
+
 def test_average_command_line_exit_status(tmp_path):
     r = subprocess.run([sys.executable, "-m", "train.average", str(FAR), "--out", str(tmp_path / "a.txt")],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)

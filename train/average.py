@@ -6,8 +6,8 @@ A run fine-tuned on new scenes forgets some of what its starting weights knew; t
 average of the two keeps much of both (weight-space ensembling of a fine-tuned model
 with its start, as in Wortsman et al., "Robust fine-tuning of zero-shot models", CVPR
 2022). It is only meaningful between checkpoints where one was trained from the other:
-the same config, the same tensors. Any checkpoint `load_params` reads is accepted; the
-result is a ps-jax .safetensors export (with its config) or a torch .pth.
+the same config, the same tensors. Any PromptStereo checkpoint `load_params` reads is
+accepted (not a Depth Anything V2 one: its stereo half is not trained weights); the result is a ps-jax .safetensors export (with its config) or a torch .pth.
 
 Exit status: 0 written; 2 bad command line or checkpoints that do not match (one line).
 """
@@ -75,6 +75,10 @@ def main(argv=None) -> int:
             if c.resolve() == out:
                 raise AverageError(f"--out {a.out} is one of the inputs; the average never replaces a checkpoint")
         loaded = [load_params(c) for c in a.checkpoints]
+        for c, (_, _, kind) in zip(a.checkpoints, loaded):
+            if kind == "dav2":  # its stereo half would be a fresh random init, not trained weights
+                raise AverageError(f"{c}: a Depth Anything V2 checkpoint, not PromptStereo weights; only "
+                                   "trained checkpoints of one lineage average")
         cfg = loaded[0][1]
         for c, (_, other, _) in zip(a.checkpoints[1:], loaded[1:]):
             if config_to_json(other) != config_to_json(cfg):
