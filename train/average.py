@@ -7,7 +7,8 @@ average of the two keeps much of both (weight-space ensembling of a fine-tuned m
 with its start, as in Wortsman et al., "Robust fine-tuning of zero-shot models", CVPR
 2022). It is only meaningful between checkpoints where one was trained from the other:
 the same config, the same tensors. Any PromptStereo checkpoint `load_params` reads is
-accepted (not a Depth Anything V2 one: its stereo half is not trained weights); the result is a ps-jax .safetensors export (with its config) or a torch .pth.
+accepted (not a Depth Anything V2 one: its stereo half is not trained weights); the
+result is a ps-jax .safetensors export (with its config) or a torch .pth.
 
 Exit status: 0 written; 2 bad command line or checkpoints that do not match (one line).
 """
@@ -85,7 +86,7 @@ def main(argv=None) -> int:
                 raise AverageError(f"{c}: another config than {a.checkpoints[0]}'s; only checkpoints of one "
                                    "config average")
         params = average_params([p for p, _, _ in loaded], a.weights)
-    except (AverageError, ValueError, OSError) as e:
+    except (ValueError, OSError) as e:  # AverageError and CheckpointError are ValueErrors
         print(f"train.average: {e}", file=sys.stderr)
         return 2
     save_torch(a.out, params, cfg=cfg)
