@@ -287,3 +287,27 @@ def test_floor_style_puts_the_scene_on_a_plain_ground_plane():
     floors = [isinstance(_make_scene(np.random.default_rng(s), h, w, lo, hi, 3, style=STYLES["floor"])[1].texture, _Plain)
               for s in range(40)]
     assert 0.3 < np.mean(floors) < 0.7, np.mean(floors)
+
+
+def test_joined_styles_draw_each_scene_from_one_of_them():
+    import pytest
+    from train.data.synthetic import render_scene
+
+    h, w, n = 48, 96, 24
+    kw = dict(max_disp=20.0, length=n, seed=11, noise=0.5)
+    mixed = SyntheticStereo(h, w, style="floor+real", **kw)
+    alone = {name: SyntheticStereo(h, w, style=name, **kw) for name in ("floor", "real")}
+    picks = []
+    for i in range(n):
+        m = mixed[i]
+        same = [name for name, ds in alone.items() if np.array_equal(ds[i]["left"], m["left"])
+                and np.array_equal(ds[i]["right"], m["right"]) and np.array_equal(ds[i]["disp"], m["disp"])]
+        assert len(same) == 1, (i, same)  # exactly the scene one style alone renders at that index
+        picks.append(same[0])
+    assert 6 <= picks.count("floor") <= 18, picks  # both drawn, about evenly
+    # a single style draws no style pick: its scene i is still render_scene on the (seed, 7, i) stream
+    direct = render_scene(np.random.default_rng([11, 7, 3]), h, w, 0.0, 20.0, (3, 9), 0.5, 0.05, style="floor")
+    assert np.array_equal(direct["left"], alone["floor"][3]["left"])
+    # a bad name in the list fails at once
+    with pytest.raises(ValueError, match="unknown scene style 'flor'"):
+        SyntheticStereo(h, w, style="floor+flor", **kw)

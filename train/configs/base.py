@@ -29,7 +29,8 @@ class TrainConfig:
     synth_photos: str | None = None  # 'skimage': some surfaces show scikit-image's sample photographs
     synth_photo_prob: float = 0.5  # share of the surfaces that show a photograph
     synth_length: int = 1_000_000  # scenes per pass over the synthetic set
-    synth_style: str = "basic"  # a scene style of train/data/synthetic.py: 'basic', 'real', 'far' or 'holes'
+    synth_style: str = "basic"  # scene style(s) of train/data/synthetic.py: 'basic', 'real', 'far', 'holes',
+    # 'floor', or names joined by '+' ('floor+real': each scene one of them, evenly)
     crop: tuple[int, int] = (384, 768)  # training crop (H W) after the augmentor
     aug_scale: tuple[float, float] = (-0.2, 0.4)  # log2 range of the augmentor's random scaling (the original's)
     batch: int = 8  # global batch over all devices and hosts

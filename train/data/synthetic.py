@@ -271,6 +271,13 @@ STYLES = {
 }
 
 
+def _styles(style) -> tuple:
+    """A SceneStyle, a name of STYLES, or names joined by '+' -> the styles a dataset draws from."""
+    if isinstance(style, str) and "+" in style:
+        return tuple(_style(s) for s in style.split("+"))
+    return (_style(style),)
+
+
 def _style(style) -> SceneStyle:
     if isinstance(style, SceneStyle):
         return style
@@ -428,7 +435,7 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
             extra = (angles, rng.uniform(0.5, 1.0, nv))
         d0 = rng.uniform(dmin + 0.2 * span, dmax)
         if floor is not None:
-            # objects stand on the floor: at least its disparity at the shape's lowest row
+            # objects stand on the floor: the centre's disparity >= the floor's under the lowest row
             d0 = max(d0, min(float(floor.disp(cx, min(cy + ry, h - 1.0))), dmax))
         # slant limited so that the plane stays in [dmin, dmax] over the shape
         room = max(min(d0 - dmin, dmax - d0), 0.0)
@@ -581,7 +588,9 @@ class SyntheticStereo:
 
     ``ds[i]`` depends only on ``(seed, i)`` and returns the dict of
     :func:`render_scene` plus ``sparse=False`` and ``dilate=False`` so it can go
-    through the training augmentor like a file dataset.
+    through the training augmentor like a file dataset. ``style``: a SceneStyle,
+    a name of STYLES, or names joined by '+' ("floor+real": each scene one of them,
+    drawn evenly from its own stream of ``(seed, i)``).
     """
 
     def __init__(self, height=256, width=512, min_disp=0.0, max_disp=64.0, length=100_000,
@@ -592,7 +601,8 @@ class SyntheticStereo:
         self.n_layers, self.noise, self.gain = tuple(n_layers), float(noise), float(gain)
         # photos: None, "skimage" or image paths; read once, here, so a bad path fails at once
         self.photos, self.photo_prob = load_photos(photos) if photos else None, float(photo_prob)
-        self.style = _style(style)  # an unknown name fails here, not in a loader worker
+        # "a+b": each scene one of the styles, evenly; an unknown name fails here, not in a loader worker
+        self.styles = _styles(style)
 
     def __len__(self):
         return self.length
@@ -601,9 +611,12 @@ class SyntheticStereo:
         if not 0 <= index < self.length:
             raise IndexError(index)
         rng = np.random.default_rng([self.seed, 7, int(index)])
+        style = self.styles[0]
+        if len(self.styles) > 1:  # its own stream: a scene is the one its style alone would render
+            style = self.styles[np.random.default_rng([self.seed, 8, int(index)]).integers(len(self.styles))]
         out = render_scene(rng, self.height, self.width, self.min_disp, self.max_disp,
                            self.n_layers, self.noise, self.gain, photos=self.photos, photo_prob=self.photo_prob,
-                           style=self.style)
+                           style=style)
         out["sparse"] = False
         out["dilate"] = False
         return out
