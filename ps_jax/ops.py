@@ -2,12 +2,13 @@
 
 Each function reproduces one PyTorch operation of the original model to float32
 rounding; the recipes are the ones measured in the porting notes (explicit padding,
-align-corners interpolation matrices, zero-padded 1-D linear sampling, ...).
+two-tap align-corners interpolation, zero-padded 1-D linear sampling, ...).
 """
 from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -153,22 +154,59 @@ def leaky_relu(x):
 
 
 @functools.lru_cache(maxsize=None)
-def _linear_ac_matrix(n_out: int, n_in: int) -> np.ndarray:
-    """`[n_out, n_in]` bilinear weights with align_corners=True, torch's float32 math."""
-    m = np.zeros((n_out, n_in), np.float32)
+def _linear_ac_taps(n_out: int, n_in: int):
+    """Bilinear align_corners=True taps along one axis, torch's float32 math:
+    (i0, i1 `[n_out]` int, l0, l1 `[n_out]` float32), out[o] = l0 in[i0] + l1 in[i1]."""
     if n_in == 1 or n_out == 1:
-        m[:, 0] = 1.0
-        return m
+        zero = np.zeros(n_out, np.int64)
+        return zero, zero, np.ones(n_out, np.float32), np.zeros(n_out, np.float32)
     scale = np.float32((n_in - 1) / (n_out - 1))
     src = scale * np.arange(n_out, dtype=np.float32)
     i0 = np.minimum(np.floor(src).astype(np.int64), n_in - 1)
     i1 = np.minimum(i0 + 1, n_in - 1)
     l1 = (src - i0.astype(np.float32)).astype(np.float32)
-    l0 = np.float32(1) - l1
+    return i0, i1, np.float32(1) - l1, l1
+
+
+def _linear_ac_matrix(n_out: int, n_in: int) -> np.ndarray:
+    """`[n_out, n_in]` bilinear weights with align_corners=True, torch's float32 math."""
+    i0, i1, l0, l1 = _linear_ac_taps(n_out, n_in)
+    m = np.zeros((n_out, n_in), np.float32)
     rows = np.arange(n_out)
     np.add.at(m, (rows, i0), l0)
     np.add.at(m, (rows, i1), l1)
     return m
+
+
+def _resize_matrix(x, out_h: int, out_w: int):
+    mh = jnp.asarray(_linear_ac_matrix(out_h, x.shape[1]), x.dtype)
+    mw = jnp.asarray(_linear_ac_matrix(out_w, x.shape[2]), x.dtype)
+    y = jnp.einsum("oh,bhwc->bowc", mh, x, precision=HIGHEST)
+    return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _resize_taps(x, out_h: int, out_w: int):
+    """Two taps per axis, along W inside and H outside as torch's kernel sums them:
+    10-20x faster on CPU than the matrix form, which was as slow as a 3x3 convolution
+    of the same map."""
+    a0, a1, p0, p1 = _linear_ac_taps(out_h, x.shape[1])
+    b0, b1, q0, q1 = _linear_ac_taps(out_w, x.shape[2])
+    q0, q1 = jnp.asarray(q0, x.dtype)[:, None], jnp.asarray(q1, x.dtype)[:, None]
+
+    def along_w(rows):
+        return rows[:, :, b0] * q0 + rows[:, :, b1] * q1
+
+    p0, p1 = jnp.asarray(p0, x.dtype)[:, None, None], jnp.asarray(p1, x.dtype)[:, None, None]
+    return p0 * along_w(x[:, a0]) + p1 * along_w(x[:, a1])
+
+
+@_resize_taps.defjvp
+def _resize_taps_jvp(out_h, out_w, primals, tangents):
+    # The same linear map; as matrices its transpose (the backward pass) is two
+    # matmuls instead of the gathers' slow scatter-adds.
+    (x,), (t,) = primals, tangents
+    return _resize_taps(x, out_h, out_w), _resize_matrix(t, out_h, out_w)
 
 
 def resize_bilinear_ac(x, out_h: int, out_w: int):
@@ -178,10 +216,7 @@ def resize_bilinear_ac(x, out_h: int, out_w: int):
         return x
     dt = x.dtype
     x = at_least_f32(x)  # bfloat16 interpolation weights would keep 3 digits
-    mh = jnp.asarray(_linear_ac_matrix(out_h, h), x.dtype)
-    mw = jnp.asarray(_linear_ac_matrix(out_w, w), x.dtype)
-    y = jnp.einsum("oh,bhwc->bowc", mh, x, precision=HIGHEST)
-    return jnp.einsum("pw,bowc->bopc", mw, y, precision=HIGHEST).astype(dt)
+    return _resize_taps(x, out_h, out_w).astype(dt)
 
 
 def _cubic(t, a=-0.75):
@@ -289,6 +324,57 @@ def unfold3x3(x):
     return jnp.stack([xp[:, ky:ky + h, kx:kx + w] for ky in range(3) for kx in range(3)], -1)
 
 
+def _sortable_keys(x):
+    """Unsigned integer keys ordered as the floats `x` are, NaN (either sign) last."""
+    bits = jnp.finfo(x.dtype).bits
+    ut = jnp.uint32 if bits == 32 else jnp.uint64
+    u = lax.bitcast_convert_type(jnp.where(x == 0, jnp.zeros_like(x), x), ut)  # -0 ties +0, as in a sort
+    top = ut(1 << (bits - 1))
+    key = jnp.where(u >= top, ~u, u | top)  # negatives reversed below the positives
+    return jnp.where(jnp.isnan(x), ~ut(0), key), ut, bits
+
+
+def _kth_smallest_key(keys, k, ut, bits):
+    """Per row of keys `[B,N]`, the k-th smallest (0-based, k `[B]`): the largest t
+    with #(keys < t) <= k, built bit by bit (one count over the row per bit)."""
+    ans = jnp.zeros(keys.shape[:1], ut)
+    for b in range(bits - 1, -1, -1):  # unrolled: no while loop in the traced program
+        t = ans | ut(1 << b)
+        below = jnp.sum(keys < t[:, None], axis=1)
+        ans = jnp.where(below <= k, t, ans)
+    return ans
+
+
+def nanmedian_rows(flat):
+    """jnp.nanquantile(flat, 0.5, axis=1) (linear interpolation, NaN ignored) of
+    `[B,N]` without a sort: the two middle order statistics by a bitwise search
+    over the floats' order-preserving integer keys (XLA:CPU sorts 18k values in 4 ms,
+    once per iteration); the same values and the same arithmetic, so the same result
+    bit for bit, and the gradient reaches the selected elements as the sort's does."""
+    keys, ut, bits = _sortable_keys(flat)
+    count = jnp.sum(~jnp.isnan(flat), axis=1).astype(flat.dtype)
+    q = 0.5 * (count - 1)
+    low, high = jnp.floor(q), jnp.ceil(q)
+    high_weight = q - low
+    low_weight = 1 - high_weight
+    low_i = jnp.maximum(0, jnp.minimum(low, count - 1)).astype(jnp.int32)
+    high_i = jnp.maximum(0, jnp.minimum(high, count - 1)).astype(jnp.int32)
+    low_key = _kth_smallest_key(keys, low_i, ut, bits)
+    # The next order statistic is the same value while ties remain, else the next key.
+    ties = jnp.sum(keys <= low_key[:, None], axis=1) > high_i
+    above = jnp.where(keys > low_key[:, None], keys, ~ut(0))
+    high_key = jnp.where(ties, low_key, jnp.min(above, axis=1))
+
+    def value(key, k):
+        # A stable sort puts the (k - #below)-th of the equal keys, in row order, at k.
+        equal = keys == key[:, None]
+        nth = k - jnp.sum(keys < key[:, None], axis=1)
+        idx = jnp.argmax(jnp.cumsum(equal, axis=1, dtype=jnp.int32) == (nth + 1)[:, None], axis=1)
+        return jnp.take_along_axis(flat, idx[:, None], axis=1)[:, 0]
+
+    return value(low_key, low_i) * low_weight + value(high_key, high_i) * high_weight
+
+
 def normalize_disparity(x):
     """Median / mean-absolute-deviation normalisation of `[B,H,W]` in float32.
 
@@ -300,7 +386,7 @@ def normalize_disparity(x):
     """
     xf = at_least_f32(x)
     flat = xf.reshape(xf.shape[0], -1)
-    shift = jnp.nanquantile(flat, 0.5, axis=1)
+    shift = nanmedian_rows(flat)
     shift = jnp.nan_to_num(shift, nan=0.0)
     scale = jnp.nanmean(jnp.abs(flat - shift[:, None]), axis=1)
     scale = jnp.nan_to_num(scale, nan=1.0)

@@ -10,9 +10,10 @@ switch at t0 in (0, eps): half the slope jump times (1 - t0/eps)).
 `smooth_piece(fun)(base, args)` evaluates `fun`'s jaxpr at `args` with every
 discrete decision taken from the evaluation at `base`: comparisons, floor/ceil/round/
 sign, float-to-integer casts, which operand max/min/abs pass on, the element
-reduce_max picks and the permutation of every sort. Elsewhere it is `fun` itself
-(stop_gradient passes values on), so it equals `fun` wherever no decision switches
-and its finite differences are those of the piece autodiff differentiates.
+reduce_max picks (for integers, the value itself) and the permutation of every sort.
+Elsewhere it is `fun` itself (stop_gradient passes values on), so it equals `fun`
+wherever no decision switches and its finite differences are those of the piece
+autodiff differentiates.
 """
 from __future__ import annotations
 
@@ -74,6 +75,8 @@ def _apply(eqn, xb, xn):
         return bind(xb), jnp.where(xb[0] >= 0, xn[0], -xn[0])
     if name in ("reduce_max", "reduce_min"):
         out = bind(xb)
+        if not jnp.issubdtype(out.dtype, jnp.inexact):  # an integer extreme is a decision
+            return out, out
         axes = prm["axes"]
         hit = xb[0] == jnp.expand_dims(out, axes)
         return out, jnp.sum(jnp.where(hit, xn[0], 0), axes) / jnp.sum(hit, axes)

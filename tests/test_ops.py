@@ -41,6 +41,51 @@ def test_resize_bilinear_align_corners(hw, out):
     assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() / 50 < 1e-6
 
 
+@pytest.mark.parametrize("hw,out", [((16, 32), (8, 16)), ((3, 5), (6, 10)), ((24, 48), (48, 96))])
+def test_resize_gradients_are_torchs(hw, out):
+    """The taps' forward pairs with the matrices' derivative: reverse mode gives
+    torch's input gradient, forward mode the resized tangent."""
+    import jax
+    x = rng.standard_normal((2, 3) + hw).astype(np.float32)
+    g = rng.standard_normal((2, 3) + out).astype(np.float32)
+    xt = t(x).requires_grad_(True)
+    F.interpolate(xt, size=out, mode="bilinear", align_corners=True).backward(t(g))
+    f = lambda a: ops.resize_bilinear_ac(a, *out)  # noqa: E731
+    xj = jnp.asarray(x.transpose(0, 2, 3, 1))
+    _, vjp = jax.vjp(f, xj)
+    ours = np.asarray(vjp(jnp.asarray(g.transpose(0, 2, 3, 1)))[0])
+    ref = xt.grad.numpy().transpose(0, 2, 3, 1)
+    assert np.abs(ours - ref).max() / np.abs(ref).max() < 1e-6
+    tangent = rng.standard_normal(xj.shape).astype(np.float32)
+    _, jv = jax.jvp(f, (xj,), (jnp.asarray(tangent),))
+    assert np.abs(np.asarray(jv) - np.asarray(f(jnp.asarray(tangent)))).max() < 1e-5
+
+
+def _tied_rows(n, rows=48):
+    """Rows full of ties, both zeros' signs and (one row in three) NaNs."""
+    r = np.random.default_rng(n)
+    x = np.round(r.standard_normal((rows, n)) * r.choice([0.3, 1.0, 3.0], (rows, 1))).astype(np.float32)
+    x[x == 0] = np.where(r.random(int((x == 0).sum())) < 0.5, -0.0, 0.0)
+    x[::3][r.random((len(x[::3]), n)) < 0.2] = np.nan
+    return x
+
+
+def test_nanmedian_rows_is_nanquantile_bit_for_bit():
+    """The sort-free median selects the elements a stable sort would: values (signed
+    zeros included) and gradients equal jnp.nanquantile's exactly."""
+    import jax
+    cases = [_tied_rows(n) for n in (1, 2, 7, 8, 99, 100)]
+    cases += [rng.standard_normal((2, 18432)).astype(np.float32) * 40,
+              np.array([[np.nan] * 5, [1.0, -np.inf, np.nan, np.inf, 2.0]], np.float32)]
+    ours_f, ref_f = jax.jit(ops.nanmedian_rows), jax.jit(lambda a: jnp.nanquantile(a, 0.5, axis=1))
+    grad = lambda f: jax.jit(jax.grad(lambda a: jnp.sum(jnp.nan_to_num(f(a)) * jnp.arange(1.0, a.shape[0] + 1))))  # noqa: E731
+    for x in cases:
+        xj = jnp.asarray(x)
+        ours, ref = np.asarray(ours_f(xj)), np.asarray(ref_f(xj))
+        assert np.array_equal(ours, ref, equal_nan=True) and np.array_equal(np.signbit(ours), np.signbit(ref)), x
+        assert np.array_equal(np.asarray(grad(ops.nanmedian_rows)(xj)), np.asarray(grad(ref_f)(xj))), x
+
+
 @pytest.mark.parametrize("gh,gw", [(4, 8), (6, 10), (24, 48), (37, 20)])
 def test_bicubic_pos_embed_interpolation(gh, gw):
     from ps_jax.vit import interpolate_pos_embed
