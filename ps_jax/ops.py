@@ -158,12 +158,13 @@ def _linear_ac_taps(n_out: int, n_in: int):
     """Bilinear align_corners=True taps along one axis, torch's float32 math:
     (i0, i1 `[n_out]` int, l0, l1 `[n_out]` float32), out[o] = l0 in[i0] + l1 in[i1]."""
     if n_in == 1 or n_out == 1:
-        zero = np.zeros(n_out, np.int64)
+        zero = np.zeros(n_out, np.int32)
         return zero, zero, np.ones(n_out, np.float32), np.zeros(n_out, np.float32)
     scale = np.float32((n_in - 1) / (n_out - 1))
     src = scale * np.arange(n_out, dtype=np.float32)
-    i0 = np.minimum(np.floor(src).astype(np.int64), n_in - 1)
-    i1 = np.minimum(i0 + 1, n_in - 1)
+    # int32 indices: the same gather whether or not x64 is on
+    i0 = np.minimum(np.floor(src).astype(np.int32), n_in - 1)
+    i1 = np.minimum(i0 + 1, n_in - 1).astype(np.int32)
     l1 = (src - i0.astype(np.float32)).astype(np.float32)
     return i0, i1, np.float32(1) - l1, l1
 
