@@ -21,7 +21,7 @@ DEFAULT_WEIGHTS = "ps_jax_tiny_wide.safetensors"
 # on 240 pairs 1.375x ties (1.03 / 5.42 against 1.04 / 5.50) at 1.21x the pixels
 DEFAULT_WEIGHTS_INPUT_SCALE = 1.25
 # Their cost-volume range in the network's pixels: 160 at 1.25x, the range they were
-# last trained with (train/configs/tiny_wide_mix.py), 128 px of the input
+# last trained with (train/configs/tiny_wide_big.py), 128 px of the input
 DEFAULT_WEIGHTS_MAX_DISP = 160
 
 
