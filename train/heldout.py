@@ -49,6 +49,8 @@ SETS = {
     "floor-256": HeldOut("floor", (2801,), (16,), (256, 512), 115.0),
     "mix-256": HeldOut("floor+real", (2901,), (16,), (256, 512), 115.0),
     "mix-320": HeldOut("floor+real", (3001,), (16,), (320, 640), 115.0),  # tiny-wide-big's (seed 3000)
+    # near a quarter-size Middlebury pair (500x741): for the input scale, made for no run
+    "mix-480": HeldOut("floor+real", (3201,), (16,), (480, 736), 115.0),
     "floor-192": HeldOut("floor", (2701,), (24,), (192, 384), 90.0),
     "holes-192": HeldOut("holes", (2501,), (24,), (192, 384), 90.0),
     "far-192": HeldOut("far", (2301,), (32,), (192, 384), 90.0),
