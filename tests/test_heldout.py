@@ -67,3 +67,16 @@ def test_score_pools_pixels():
     assert bad == pytest.approx(100.0 * share, rel=1e-9)
     epe, bad = heldout.score(_Offset(spec, big=2.0), spec)  # exactly 2 px is not bad
     assert bad == 0.0 and epe == pytest.approx(2.0 * share + 0.5 * (1 - share), rel=1e-9)
+
+
+def test_a_non_finite_prediction_is_not_hidden():
+    spec = heldout.HeldOut("real", (11,), (1,), (64, 128), 30.0)
+
+    class _Holes(_Offset):
+        def predict(self, left, right, iters):
+            out = super().predict(left, right, iters)
+            out[40, 100] = np.nan
+            return out
+
+    epe, bad = heldout.score(_Holes(spec, big=0.0, small=0.0), spec)
+    assert epe == float("inf") and 0 < bad < 1  # the one pixel counts as infinite error and as bad

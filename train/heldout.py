@@ -6,8 +6,9 @@ Every set is rendered by ``SyntheticStereo`` from a seed no training run drew it
 from (each run trains on seed s and validates on s + 1; these are those validation seeds
 and sets made for the comparisons in the README), so the numbers are reproducible on any
 machine. A set's pixels are pooled: EPE = the sum of |error| over the sum of valid
-pixels, Bad-2 the share of them off by more than 2 px, the pixels whose ground truth is
-at or above the protocol's limit (192) left out. The pairs run at the default weights'
+pixels, Bad-2 the share of them off by more than 2 px (each pair scored by
+``ps_jax.metrics.image_metrics``: its mask, the ground truth at or above the protocol's
+limit, 192 or the model's larger range, left out). The pairs run at the default weights'
 input scale (1.25) and range (160), 16 iterations, unless told otherwise.
 
 Prints one markdown row per checkpoint (EPE px / Bad-2 % per set).
@@ -18,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from pathlib import Path
 from typing import Sequence, Tuple
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,17 +73,19 @@ def pairs(spec: HeldOut):
             yield s.left, s.right, s.disp, s.valid
 
 
-def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0, limit: float = 192.0):
-    """Pooled (EPE px, Bad-threshold %) of ``model`` over the set."""
-    err_sum, bad, count = 0.0, 0, 0
-    for left, right, gt, valid in pairs(spec):
-        pred = np.asarray(model.predict(left, right, iters=iters), np.float64)
-        m = np.asarray(valid, bool) & np.isfinite(gt) & (gt < limit)
-        e = np.abs(pred - gt)[m]
-        err_sum += float(e.sum())
-        bad += int((e > threshold).sum())
-        count += int(m.sum())
-    return err_sum / count, 100.0 * bad / count
+def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0):
+    """Pooled (EPE px, Bad-threshold %) of ``model`` over the set: each pair scored by
+    ``ps_jax.metrics.image_metrics`` (its mask, the protocol's limit for the model's range),
+    weighted by its valid pixels."""
+    from ps_jax.metrics import image_metrics, protocol_max_disp
+
+    limit = protocol_max_disp(getattr(getattr(model, "config", None), "max_disp", None))
+    results = [image_metrics(model.predict(left, right, iters=iters), gt, valid, threshold, limit)
+               for left, right, gt, valid in pairs(spec)]
+    n = sum(r.valid_pixels for r in results)
+    epe = math.fsum(r.epe * r.valid_pixels for r in results if r.valid_pixels) / n
+    bad = math.fsum(r.bad * r.valid_pixels for r in results if r.valid_pixels) / n
+    return epe, bad
 
 
 def main(argv: Sequence[str] | None = None) -> int:
