@@ -9,7 +9,8 @@ machine. A set's pixels are pooled: EPE = the sum of |error| over the sum of val
 pixels, Bad-2 the share of them off by more than 2 px (each pair scored by
 ``ps_jax.metrics.image_metrics``: its mask, the ground truth at or above the protocol's
 limit, 192 or the model's larger range, left out). The pairs run at the default weights'
-input scale (1.25) and range (160), 16 iterations, unless told otherwise.
+input scale and range (``ps_jax.api.DEFAULT_WEIGHTS_INPUT_SCALE``, ``..._MAX_DISP``: 1.25,
+160), 16 iterations, unless told otherwise.
 
 Prints one markdown row per checkpoint (EPE px / Bad-2 % per set).
 Exit status: 0 done; 2 bad command line or a checkpoint that does not load.
@@ -92,8 +93,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.heldout", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoints", nargs="+", type=Path)
     ap.add_argument("--sets", nargs="+", default=list(DEFAULT_SETS), choices=sorted(SETS))
-    ap.add_argument("--input-scale", type=float, default=1.25)
-    ap.add_argument("--max-disp", type=int, default=160)
+    from ps_jax.api import DEFAULT_WEIGHTS_INPUT_SCALE, DEFAULT_WEIGHTS_MAX_DISP
+
+    ap.add_argument("--input-scale", type=float, default=DEFAULT_WEIGHTS_INPUT_SCALE)
+    ap.add_argument("--max-disp", type=int, default=DEFAULT_WEIGHTS_MAX_DISP)
     ap.add_argument("--iters", type=int, default=16)
     a = ap.parse_args(argv)
 
