@@ -64,7 +64,7 @@ DEFAULT_SETS = ("floor-256", "floor-192", "holes-192", "far-192", "real-256", "r
 
 
 def pairs(spec: HeldOut):
-    """-> iterator of (left uint8 [H, W, 3], right, gt float32 [H, W], valid bool [H, W])."""
+    """-> iterator of (left uint8 [H, W, 3], right, gt float32 [H, W], valid float32 [H, W], 1 where scored)."""
     from train.data.synthetic import SyntheticStereo
 
     for seed, n in zip(spec.seeds, spec.pairs):
@@ -90,11 +90,11 @@ def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from ps_jax.api import DEFAULT_WEIGHTS_INPUT_SCALE, DEFAULT_WEIGHTS_MAX_DISP
+
     ap = argparse.ArgumentParser(prog="python -m train.heldout", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoints", nargs="+", type=Path)
     ap.add_argument("--sets", nargs="+", default=list(DEFAULT_SETS), choices=sorted(SETS))
-    from ps_jax.api import DEFAULT_WEIGHTS_INPUT_SCALE, DEFAULT_WEIGHTS_MAX_DISP
-
     ap.add_argument("--input-scale", type=float, default=DEFAULT_WEIGHTS_INPUT_SCALE)
     ap.add_argument("--max-disp", type=int, default=DEFAULT_WEIGHTS_MAX_DISP)
     ap.add_argument("--iters", type=int, default=16)
