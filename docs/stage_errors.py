@@ -9,7 +9,8 @@ For the Motorcycle pair (every ground-truth pixel) and held-out synthetic "real"
   initial-disparity loss trains),
 * ``aligned``: the mono head's depth, median/MAD-aligned to it,
 * ``start``: the Affine-Invariant Fusion's blend of the two that the iterations start
-  from (bilinearly upsampled), with the fusion's mean confidence,
+  from (bilinearly upsampled), with the fusion's mean confidence (weights without the
+  fusion start from ``init``'s quarter-resolution disparity; no ``aligned`` row),
 * ``iter k``: the iterations' upsampled predictions,
 
 all at the model's input scale and brought back to the input's pixels as ``predict``
@@ -60,11 +61,13 @@ def stage_disparities(model, run, left, right, iters):
     def quarter(d):  # `[1,ph/4,pw/4]` quarter-res px -> bilinear full-res network px
         return 4.0 * scaling.resize_images_host(np.asarray(d)[..., None], ph, pw)[..., 0]
 
-    stages = {"init": back(out["init_disp_up"]), "aligned": back(quarter(st["aligned_depth"])),
-              "start": back(quarter(st["disp0"]))}
+    stages = {"init": back(out["init_disp_up"])}
+    if "aligned_depth" in st:  # fusion "aif"; with "none" the iterations start from init_disp itself
+        stages["aligned"] = back(quarter(st["aligned_depth"]))
+    stages["start"] = back(quarter(st["disp0"]))
     for k in sorted({0, iters // 2 - 1, iters - 1}):
         stages[f"iter {k + 1}"] = back(out["disp_up_iters"][k])
-    return stages, float(np.asarray(st["conf"]).mean())
+    return stages, float(np.asarray(st["conf"]).mean()) if "conf" in st else None
 
 
 def bad2_rows(model, pairs, iters):
@@ -76,7 +79,8 @@ def bad2_rows(model, pairs, iters):
         confs.append(conf)
         for name, d in stages.items():
             errs.setdefault(name, []).append(np.abs(d - gt)[keep])
-    return {n: float((np.concatenate(e) > 2).mean() * 100) for n, e in errs.items()}, float(np.mean(confs))
+    conf = None if confs[0] is None else float(np.mean(confs))
+    return {n: float((np.concatenate(e) > 2).mean() * 100) for n, e in errs.items()}, conf
 
 
 def main(argv=None):
@@ -99,7 +103,8 @@ def main(argv=None):
     sets[f"synthetic x{a.pairs}"] = [(s["left"], s["right"], s["disp"], s["valid"] > 0) for s in held_out]
     for name, pairs in sets.items():
         rows, conf = bad2_rows(model, pairs, a.iters)
-        print(f"{name}: mean confidence {conf:.2f}; Bad-2 % " + ", ".join(f"{k} {v:.1f}" for k, v in rows.items()))
+        fused = "no fusion" if conf is None else f"mean confidence {conf:.2f}"
+        print(f"{name}: {fused}; Bad-2 % " + ", ".join(f"{k} {v:.1f}" for k, v in rows.items()))
 
 
 if __name__ == "__main__":

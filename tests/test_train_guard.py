@@ -79,7 +79,7 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-scaled, tiny-wide-settle, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-nofusion, tiny-wide-scaled, tiny-wide-settle, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
@@ -192,6 +192,42 @@ def test_widen_grows_the_default_weights_and_refuses_another_model():
     assert e.value.code == EX_USAGE
     with pytest.raises(RunError, match="--widen grows the --init checkpoint, and there is none"):
         build_params(dataclasses.replace(tc, init=None), mcfg)
+
+def test_init_variant_carries_the_shared_tensors_over_and_refuses_another_width():
+    """--init_variant: an "aif" checkpoint into the "none" variant keeps every tensor both have
+    bit for bit and drops the confidence head; the other way the head is the fresh init;
+    another width is refused, naming the tensor and both shapes."""
+    import dataclasses
+
+    from ps_jax import convert, get_config
+    from ps_jax.model import init_params
+    from ps_jax.tree import flatten
+    from train.configs.base import TrainConfig
+    from train.train import EX_USAGE, RunError, build_params
+    from train.variant import carry_over
+
+    init = str(ROOT / "train" / "init" / "ps_jax_tiny_wide_big_mean.safetensors")
+    src = flatten(convert.load_params(init)[0])
+    tc = TrainConfig(preset="tiny-wide-nofusion", init=init, init_variant=True)
+    carried = build_params(tc, get_config("tiny-wide-nofusion").replace(max_disp=160))
+    got = flatten(carried)
+    conf = {k for k in src if k[0].startswith("conf_")}
+    assert conf and set(got) == set(src) - conf
+    assert all(np.array_equal(got[k], src[k]) for k in got)
+    with pytest.raises(RunError, match=r"--init_variant and --widen are two ways"):
+        build_params(dataclasses.replace(tc, widen=True), get_config("tiny-wide-nofusion"))
+    with pytest.raises(RunError, match=r"--init_variant: .* -> tiny: the checkpoint is another width.*"
+                                       r"desc_1/kernel: checkpoint \(1, 1, 32, 16\), variant \(1, 1, 16, 8\)") as e:
+        build_params(dataclasses.replace(tc, preset="tiny"), get_config("tiny").replace(fusion="none"))
+    assert e.value.code == EX_USAGE
+
+    back, report = carry_over(carried, init_params(get_config("tiny-wide"), 7))
+    fresh = flatten(init_params(get_config("tiny-wide"), 7))
+    back = flatten(back)
+    assert report == {"dropped": [], "new": sorted("/".join(k) for k in conf)}
+    assert all(np.array_equal(back[k], fresh[k]) for k in conf)
+    assert all(np.array_equal(back[k], src[k]) for k in got)
+
 
 def test_config_changes_name_each_field():
     from train.train import config_changes

@@ -162,6 +162,8 @@ def build_params(tc, mcfg):
         if tc.widen:
             raise RunError(EX_USAGE, "--widen grows the --init checkpoint, and there is none")
         return init_params(mcfg, tc.seed)  # drawn on the host: seconds, nothing compiled
+    if tc.widen and tc.init_variant:
+        raise RunError(EX_USAGE, "--init_variant and --widen are two ways to read --init; pick one")
     if tc.widen:  # a narrower model of its own stored config, grown into mcfg's widths
         from train.widen import widen
 
@@ -170,6 +172,18 @@ def build_params(tc, mcfg):
             return widen(params, cfg, mcfg, seed=tc.seed)
         except ValueError as e:
             raise RunError(EX_USAGE, f"--widen: {tc.init} -> {tc.preset}: {e}") from None
+    if tc.init_variant:  # its own stored config, then the tensors mcfg's variant also has
+        from train.variant import carry_over
+
+        params, cfg, _ = convert.load_params(tc.init, max_disp=mcfg.max_disp, seed=tc.seed)
+        try:
+            params, report = carry_over(params, init_params(mcfg, tc.seed))
+        except ValueError as e:
+            raise RunError(EX_USAGE, f"--init_variant: {tc.init} -> {tc.preset}: {e}") from None
+        for what, keys in report.items():
+            if keys:
+                print(f"init_variant: {what} {len(keys)} tensors: {', '.join(keys)}", flush=True)
+        return params
     params, cfg, _ = convert.load_params(tc.init, preset=mcfg, max_disp=mcfg.max_disp, seed=tc.seed)
     convert.check_same_weights(cfg, mcfg, tc.init)
     return params

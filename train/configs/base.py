@@ -16,6 +16,7 @@ class TrainConfig:
     preset: str = "vitl"  # a ps_jax.config preset: tiny, small, vitl (or an ablation row)
     init: str | None = None  # DAv2 .pth (the original's start), a PromptStereo checkpoint, or None (random)
     widen: bool = False  # init holds a narrower model (smaller feat_dim / stem_dim): grow it into preset (train/widen.py)
+    init_variant: bool = False  # init holds another variant of preset's widths (e.g. fusion 'aif' for 'none'): shared tensors carried over (train/variant.py)
     freeze: tuple[str, ...] = ORIGINAL_FREEZE  # path prefixes held fixed (no gradient, no optimizer state)
     detach_backbone: bool = True  # False: the loss reaches DINOv2 and the mono head (the original detaches them)
     dtype: str = "bfloat16"  # compute dtype (params stay float32)

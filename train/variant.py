@@ -1,0 +1,76 @@
+"""Start a model variant from a checkpoint of another variant of the same widths.
+
+`carry_over(src, fresh)` keeps every tensor the two param trees share (same path, same
+shape), keeps `fresh`'s initialisation where only the new variant has a tensor (e.g. the
+fusion's confidence head when going from fusion "none" to "aif"), and drops what only
+the source has (that head the other way). A shared path with another shape is refused:
+that is another width, which `train/widen.py` grows.
+
+``python -m train.variant CKPT --preset P --out OUT.safetensors [--seed S]`` writes that
+start as a checkpoint of preset P (CKPT's max_disp), the weights `--init_variant` trains
+from: the one to average a run with (`python -m train.average`).
+
+Exit status: 0 written; 2 bad command line or a checkpoint of another width (one line).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Dict, List, Tuple
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from ps_jax.tree import flatten, unflatten
+
+
+def carry_over(src, fresh) -> Tuple[dict, Dict[str, List[str]]]:
+    """(src params, fresh params of the new variant) -> (params, {"dropped": [...], "new": [...]}),
+    the lists naming the param paths ("a/b/kernel") that were dropped from src or left fresh."""
+    s, f = flatten(src), flatten(fresh)
+    name = "/".join
+    bad = [f"{name(k)}: checkpoint {np.shape(s[k])}, variant {np.shape(f[k])}"
+           for k in sorted(s.keys() & f.keys()) if np.shape(s[k]) != np.shape(f[k])]
+    if bad:
+        raise ValueError("the checkpoint is another width, not only another variant: " + "; ".join(bad))
+    out = {k: (s[k] if k in s else v) for k, v in f.items()}
+    report = {"dropped": sorted(name(k) for k in s.keys() - f.keys()),
+              "new": sorted(name(k) for k in f.keys() - s.keys())}
+    return unflatten(out), report
+
+
+def main(argv=None) -> int:
+    from ps_jax import convert, get_config
+    from ps_jax.model import init_params
+
+    ap = argparse.ArgumentParser(prog="python -m train.variant", description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint", type=Path, help="a PromptStereo checkpoint (.safetensors / .pth / orbax folder)")
+    ap.add_argument("--preset", required=True, help="the variant to write, e.g. tiny-wide-nofusion")
+    ap.add_argument("--out", type=Path, required=True, help="a .safetensors file name (written with its config)")
+    ap.add_argument("--seed", type=int, default=0, help="the fresh init of the tensors only the variant has")
+    a = ap.parse_args(argv)
+    try:
+        if a.out.suffix != ".safetensors":
+            raise ValueError(f"--out {a.out}: expected a .safetensors file name")
+        if a.out.resolve() == a.checkpoint.resolve():
+            raise ValueError(f"--out {a.out} is the input; a variant never replaces its checkpoint")
+        params, cfg, kind = convert.load_params(a.checkpoint)
+        if kind == "dav2":
+            raise ValueError(f"{a.checkpoint}: a Depth Anything V2 checkpoint; its stereo half is not trained weights")
+        want = get_config(a.preset).replace(max_disp=cfg.max_disp)
+        params, report = carry_over(params, init_params(want, a.seed))
+    except (ValueError, OSError) as e:  # CheckpointError and an unknown preset are ValueErrors
+        print(f"train.variant: {e}", file=sys.stderr)
+        return 2
+    convert.save_torch(a.out, params, cfg=want)
+    print(f"wrote {a.out}: {a.preset}; dropped {len(report['dropped'])} tensors"
+          f"{': ' + ', '.join(report['dropped']) if report['dropped'] else ''}; "
+          f"{len(report['new'])} fresh{': ' + ', '.join(report['new']) if report['new'] else ''}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
