@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import torch_layout as ck
-from . import convert
+from . import convert, xla_options
 from .config import PromptStereoConfig, get_config
 from .model import forward
 
@@ -103,7 +103,13 @@ def _cached_params(preset, params_cache):
     return params_cache[preset]
 
 
-def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None):
+def _options(cfg, which: str) -> dict:
+    """"library": the XLA options `predict` compiles `cfg` with (`ps_jax.xla_options`);
+    "xla": XLA's defaults."""
+    return dict(xla_options.compiler_options(cfg)) if which == "library" else {}
+
+
+def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None, options="library"):
     cfg = get_config(preset).replace(dtype=dtype)
     params = _cached_params(preset, params_cache)
     if flops_cache is not None and (preset, h, w, dtype) not in flops_cache:
@@ -113,14 +119,15 @@ def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None)
     right = jnp.roll(left, -8, axis=2)
     fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
     t0 = time.perf_counter()
-    compiled = fn.lower(params, left, right).compile()
+    opts = _options(cfg, options)
+    compiled = fn.lower(params, left, right).compile(compiler_options=opts or None)
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     temp_mb = getattr(mem, "temp_size_in_bytes", 0) / 2 ** 20 if mem is not None else None
     sec = _time(compiled, (params, left, right), runs)
     row = dict(preset=preset, size=[h, w], iters=iters, dtype=dtype, compile_s=round(compile_s, 2),
                seconds=round(sec, 4), xla_temp_mb=None if temp_mb is None else round(temp_mb, 1),
-               peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind)
+               peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind, xla_options=opts)
     if flops_cache is not None:
         f = flops_cache[(preset, h, w, dtype)]
         total = f["fixed_gflop"] + iters * f["per_iter_gflop"]
@@ -238,13 +245,13 @@ def stage_programs(params, cfg: PromptStereoConfig, h: int, w: int, batch: int =
     }
 
 
-def bench_stages(preset, h, w, dtype, runs, params_cache):
+def bench_stages(preset, h, w, dtype, runs, params_cache, options="library"):
     """One row per stage of the fixed part: seconds, GFLOP (XLA's cost analysis of the
     compiled stage) and GFLOP/s."""
     cfg = get_config(preset).replace(dtype=dtype)
     rows = []
     for name, (fn, args) in stage_programs(_cached_params(preset, params_cache), cfg, h, w).items():
-        compiled = fn.lower(*args).compile()
+        compiled = fn.lower(*args).compile(compiler_options=_options(cfg, options) or None)
         sec = _time(compiled, args, runs)
         gflop = _flops(compiled.cost_analysis()) / 1e9
         rows.append(dict(preset=preset, size=[h, w], dtype=dtype, stage=name, seconds=round(sec, 4),
@@ -275,6 +282,8 @@ def main(argv=None):
     ap.add_argument("--hourglass", action="store_true")
     ap.add_argument("--stages", action="store_true",
                     help="also time the fixed part stage by stage (ViT, heads, feature transfer, ...)")
+    ap.add_argument("--xla-options", choices=("library", "xla"), default="library",
+                    help="library: the XLA options predict compiles with (ps_jax.xla_options); xla: XLA's defaults")
     ap.add_argument("--no-flops", action="store_true", help="skip the FLOP accounting")
     ap.add_argument("--no-peak", action="store_true", help="skip the float32 / bfloat16 matmul peak probe")
     args = ap.parse_args(argv)
@@ -293,11 +302,11 @@ def main(argv=None):
                 print(json.dumps(bench_hourglass(preset, h, w, args.runs)), flush=True)
             for dtype in args.dtype:
                 if args.stages:
-                    for row in bench_stages(preset, h, w, dtype, args.runs, cache):
+                    for row in bench_stages(preset, h, w, dtype, args.runs, cache, args.xla_options):
                         print(json.dumps(row), flush=True)
                 rows = []
                 for it in args.iters:
-                    r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops)
+                    r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops, args.xla_options)
                     rows.append(r)
                     print(json.dumps(r), flush=True)
                 if len(rows) >= 2:  # linear fit: fixed cost + per-iteration cost

@@ -101,3 +101,14 @@ def test_stage_programs_nest_and_add_up(tiny):
     assert g["iters_0"] >= g["initial_stage"] >= g["fnet"]
     disp = progs["iters_0"][0](*progs["iters_0"][1])
     assert disp.shape == (1, 64, 128) and bool(jnp.all(jnp.isfinite(disp)))
+
+
+def test_bench_compiles_with_the_library_options_unless_asked_for_xlas(monkeypatch):
+    from ps_jax import bench, xla_options
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: False)
+    off = {xla_options.YNN_FUSION: ""}
+    assert bench._options(get_config("tiny"), "library") == bench._options(get_config("small"), "library") == off
+    monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: True)
+    assert bench._options(get_config("small"), "library") == {} == bench._options(get_config("tiny"), "xla")

@@ -9,13 +9,19 @@ from ps_jax import api, get_config, xla_options
 DISP_TOL = 1e-3  # px: the whole-model parity bound (tests/test_model.py)
 
 
-def test_tiny_compiles_without_ynnpack_and_wider_models_keep_the_default(monkeypatch):
+def test_tiny_compiles_without_ynnpack_small_without_avx512_and_vitl_keeps_the_default(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     off = ((xla_options.YNN_FUSION, ""),)
     assert xla_options.compiler_options(get_config("tiny"), "cpu") == off
     assert xla_options.compiler_options(get_config("tiny-convgru"), "cpu") == off  # same widths
-    assert xla_options.compiler_options(get_config("small"), "cpu") == ()
-    assert xla_options.compiler_options(get_config("vitl"), "cpu") == ()
+    # small: Eigen without AVX-512, XLA's default with it or on an unknown CPU; ViT-L: the default
+    assert xla_options.compiler_options(get_config("small"), "cpu", avx512=False) == off
+    assert xla_options.compiler_options(get_config("small-convgru"), "cpu", avx512=False) == off
+    assert xla_options.compiler_options(get_config("small"), "cpu", avx512=True) == ()
+    for avx512 in (False, True):
+        assert xla_options.compiler_options(get_config("vitl"), "cpu", avx512=avx512) == ()
+    assert xla_options.compiler_options(get_config("tiny"), "cpu", avx512=True) == off
+    assert xla_options.cpu_has_avx512() in (True, False, None)
     assert xla_options.compiler_options(get_config("tiny"), "gpu") == ()  # a CPU option only
     # the user's own setting, any value, is left alone
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot --xla_force_host_platform_device_count=1")
@@ -23,7 +29,10 @@ def test_tiny_compiles_without_ynnpack_and_wider_models_keep_the_default(monkeyp
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
     assert xla_options.compiler_options(get_config("tiny"), "cpu") == off
     # predict_jit hands back one jitted function per option set
+    monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: True)
     assert api.predict_jit(get_config("small")) is api._predict
+    monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: False)
+    assert api.predict_jit(get_config("small")) is api.predict_jit(get_config("tiny"))
     assert api.predict_jit(get_config("tiny")) is api.predict_jit(get_config("tiny")) is not api._predict
 
 
