@@ -173,12 +173,11 @@ def build_params(tc, mcfg):
         except ValueError as e:
             raise RunError(EX_USAGE, f"--widen: {tc.init} -> {tc.preset}: {e}") from None
     if tc.init_variant:  # its own stored config, then the tensors mcfg's variant also has
-        from train.variant import carry_over
+        from train.variant import AnotherWidth, start_from
 
-        params, cfg, _ = convert.load_params(tc.init, max_disp=mcfg.max_disp, seed=tc.seed)
-        try:
-            params, report = carry_over(params, init_params(mcfg, tc.seed))
-        except ValueError as e:
+        try:  # a checkpoint that does not load fails as every --init does; another width is a usage error
+            params, report, _, _ = start_from(tc.init, mcfg, tc.seed)
+        except AnotherWidth as e:
             raise RunError(EX_USAGE, f"--init_variant: {tc.init} -> {tc.preset}: {e}") from None
         for what, keys in report.items():
             if keys:

@@ -27,6 +27,10 @@ import numpy as np
 from ps_jax.tree import flatten, unflatten
 
 
+class AnotherWidth(ValueError):
+    """The checkpoint shares a tensor path with the variant at another shape."""
+
+
 def carry_over(src, fresh) -> Tuple[dict, Dict[str, List[str]]]:
     """(src params, fresh params of the new variant) -> (params, {"dropped": [...], "new": [...]}),
     the lists naming the param paths ("a/b/kernel") that were dropped from src or left fresh."""
@@ -35,16 +39,27 @@ def carry_over(src, fresh) -> Tuple[dict, Dict[str, List[str]]]:
     bad = [f"{name(k)}: checkpoint {np.shape(s[k])}, variant {np.shape(f[k])}"
            for k in sorted(s.keys() & f.keys()) if np.shape(s[k]) != np.shape(f[k])]
     if bad:
-        raise ValueError("the checkpoint is another width, not only another variant: " + "; ".join(bad))
+        raise AnotherWidth("the checkpoint is another width, not only another variant: " + "; ".join(bad))
     out = {k: (s[k] if k in s else v) for k, v in f.items()}
     report = {"dropped": sorted(name(k) for k in s.keys() - f.keys()),
               "new": sorted(name(k) for k in f.keys() - s.keys())}
     return unflatten(out), report
 
 
+def start_from(path, cfg, seed: int = 0):
+    """A checkpoint -> (params of `cfg`'s variant, carry_over's report, the checkpoint's own
+    config, its kind): what `--init_variant` trains from and this command writes. The
+    fresh tensors are `init_params(cfg, seed)`'s (the range does not change any shape)."""
+    from ps_jax import convert
+    from ps_jax.model import init_params
+
+    params, src_cfg, kind = convert.load_params(path, seed=seed)
+    params, report = carry_over(params, init_params(cfg, seed))
+    return params, report, src_cfg, kind
+
+
 def main(argv=None) -> int:
     from ps_jax import convert, get_config
-    from ps_jax.model import init_params
 
     ap = argparse.ArgumentParser(prog="python -m train.variant", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint", type=Path, help="a PromptStereo checkpoint (.safetensors / .pth / orbax folder)")
@@ -57,11 +72,10 @@ def main(argv=None) -> int:
             raise ValueError(f"--out {a.out}: expected a .safetensors file name")
         if a.out.resolve() == a.checkpoint.resolve():
             raise ValueError(f"--out {a.out} is the input; a variant never replaces its checkpoint")
-        params, cfg, kind = convert.load_params(a.checkpoint)
+        params, report, src_cfg, kind = start_from(a.checkpoint, get_config(a.preset), a.seed)
         if kind == "dav2":
             raise ValueError(f"{a.checkpoint}: a Depth Anything V2 checkpoint; its stereo half is not trained weights")
-        want = get_config(a.preset).replace(max_disp=cfg.max_disp)
-        params, report = carry_over(params, init_params(want, a.seed))
+        want = get_config(a.preset).replace(max_disp=src_cfg.max_disp)
     except (ValueError, OSError) as e:  # CheckpointError and an unknown preset are ValueErrors
         print(f"train.variant: {e}", file=sys.stderr)
         return 2
