@@ -33,34 +33,64 @@ def pad_amounts(h: int, w: int, multiple: int = 32):
     return (ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)
 
 
-def _predict_fn(params, left, right, iters, tol, cfg: PromptStereoConfig):
+def _predict_fn(params, left, right, iters, tol, cfg: PromptStereoConfig, vit_out=None):
     """left/right `[B,H,W,3]` float32 RGB 0..255, H and W multiples of 32 (padded on
     the host, so every raw size that pads to one shape shares this executable);
     iters int32 and tol float32 are traced (a new count or tolerance does not
     recompile; tol < 0 never stops early) -> (float32 disparity `[B,H,W]` of the
-    padded images, iterations used `[B]`)."""
+    padded images, iterations used `[B]`). `vit_out`: DINOv2's output from
+    `_backbone_fn`, where the backbone runs as a program of its own."""
     from .model import forward  # here, not at the top: a cached program runs without Flax
 
-    out = forward(params, cfg, left, right, iters, tol=tol)
+    out = forward(params, cfg, left, right, iters, tol=tol, vit_out=vit_out)
     return out["disp"].astype(jnp.float32), out["iters_used"]
+
+
+def _backbone_fn(params, left, right, cfg: PromptStereoConfig):
+    """DINOv2 on the pair (`model.encode_vit`) -> (maps, cls) for `_predict_fn`."""
+    from .model import encode_vit
+
+    return encode_vit(params, cfg, left, right)
 
 
 _predict = jax.jit(_predict_fn, static_argnames=("cfg",))
 
 
 @functools.lru_cache(maxsize=None)
-def _predict_with(options: tuple):
-    """`_predict` compiled with XLA options ((name, value), ...); () is `_predict`."""
-    if not options:
+def _jitted(fn, options: tuple):
+    """`fn` jitted with XLA options ((name, value), ...); () is `_predict` for `_predict_fn`."""
+    if not options and fn is _predict_fn:
         return _predict
-    return jax.jit(_predict_fn, static_argnames=("cfg",), compiler_options=dict(options))
+    return jax.jit(fn, static_argnames=("cfg",), compiler_options=dict(options) or None)
 
 
 def predict_jit(cfg: PromptStereoConfig):
     """The jitted `_predict` that `cfg` runs with (`xla_options.compiler_options`)."""
     from . import xla_options
 
-    return _predict_with(xla_options.compiler_options(cfg))
+    return _jitted(_predict_fn, xla_options.compiler_options(cfg))
+
+
+def backbone_jit(cfg: PromptStereoConfig):
+    """The jitted `_backbone_fn` where `cfg`'s DINOv2 compiles as a program of its own
+    (`xla_options.backbone_options`), else None."""
+    from . import xla_options
+
+    options = xla_options.backbone_options(cfg)
+    return None if options is None else _jitted(_backbone_fn, options)
+
+
+def jitted_predict(cfg: PromptStereoConfig):
+    """`(params, left, right, iters, tol) -> (disp, iters used)` for `cfg` with the
+    library's programs: `predict_jit`, after `backbone_jit` where that is one of its own."""
+    rest, backbone = predict_jit(cfg), backbone_jit(cfg)
+    if backbone is None:
+        return functools.partial(rest, cfg=cfg)
+
+    def run(params, left, right, iters, tol):
+        return rest(params, left, right, iters, tol, cfg=cfg, vit_out=backbone(params, left, right, cfg=cfg))
+
+    return run
 
 
 def pad_images(x: np.ndarray, multiple: int = 32):

@@ -6,15 +6,22 @@ One JSON line per case on stdout, then a linear fit per preset, size and dtype
 (fixed seconds + seconds per iteration) with the GFLOP of the fixed part and of one
 iteration from XLA's cost analysis and the GFLOP/s each part reaches, next to this
 machine's measured matmul peak (float32 and bfloat16 x bfloat16 -> float32),
-so the distance to the roofline shows. Weights are random (timing does not depend on
-them); the persistent compilation cache is not used (compile_s is a real compile).
+so the distance to the roofline shows (the GFLOP are the model's, counted with direct
+convolutions; where Winograd's products stand in, GFLOP/s is the effective rate).
+Each case compiles as `predict` does: the library's XLA options (`--xla-options xla`:
+XLA's defaults), DINOv2 as a program of its own where `xla_options.backbone_options`
+says so, the library's 3x3 convolutions (`--convolutions xla`: XLA's everywhere).
+Weights are random (timing does not depend on them); the persistent compilation
+cache is not used (compile_s is a real compile).
 `--hourglass` also times the 3-D hourglass alone with its 3-D (transposed)
 convolutions on XLA's native ops instead of the depth-folded ones.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import resource
 import statistics
 import time
@@ -26,9 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import torch_layout as ck
-from . import convert, xla_options
+from . import convert, winograd, xla_options
 from .config import PromptStereoConfig, get_config
-from .model import forward
+from .model import encode_vit, forward
 
 OPS3D = ("folded", "native")
 
@@ -74,12 +81,15 @@ def flop_accounting(params, cfg: PromptStereoConfig, h: int, w: int, batch: int 
 
     XLA counts a while-loop body once whatever its trip count, so the fixed part is
     the program with 0 iterations and one iteration is the 1-iteration program minus it.
+    Counted with XLA's direct convolutions: the model's FLOPs, of which Winograd's
+    products (`ps_jax.winograd`) compute a 3x3 convolution's share in 16/36 of them.
     """
     x = jax.ShapeDtypeStruct((batch, h, w, 3), jnp.float32)
 
     def gflop(iters):
         fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
-        return _flops(fn.lower(params, x, x).cost_analysis()) / 1e9
+        with _convolutions("xla"):  # the model's FLOPs: Winograd's blocks are a loop XLA counts once
+            return _flops(fn.lower(params, x, x).cost_analysis()) / 1e9
 
     fixed = gflop(0)
     return dict(fixed_gflop=fixed, per_iter_gflop=gflop(1) - fixed)
@@ -109,7 +119,49 @@ def _options(cfg, which: str) -> dict:
     return dict(xla_options.compiler_options(cfg)) if which == "library" else {}
 
 
-def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None, options="library"):
+@contextlib.contextmanager
+def _convolutions(form: str):
+    """"library": the convolutions `ops.conv2d` picks (`ps_jax.winograd` where planned);
+    "xla": XLA's convolution everywhere (PS_JAX_WINOGRAD=0 while tracing)."""
+    old = os.environ.get(winograd.SWITCH)
+    if form == "xla":
+        os.environ[winograd.SWITCH] = "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(winograd.SWITCH, None)
+        else:
+            os.environ[winograd.SWITCH] = old
+
+
+def _compiled_forward(params, cfg, left, right, iters, options, convs):
+    """The inference as `predict` compiles it -> (run(params, left, right), compile
+    seconds, XLA temporaries MiB, backbone options or None): one program, or DINOv2's
+    program (`xla_options.backbone_options`, "library" only) and then the rest's."""
+    opts = _options(cfg, options)
+    backbone = xla_options.backbone_options(cfg) if options == "library" else None
+    t0 = time.perf_counter()
+    with _convolutions(convs):
+        if backbone is None:
+            fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
+            programs = [fn.lower(params, left, right).compile(compiler_options=opts or None)]
+            run = programs[0]
+        else:
+            vit = jax.jit(lambda p, l, r: encode_vit(p, cfg, l, r))
+            vit_out = jax.eval_shape(vit, params, left, right)
+            rest = jax.jit(lambda p, l, r, v: forward(p, cfg, l, r, iters, vit_out=v)["disp"])
+            programs = [vit.lower(params, left, right).compile(compiler_options=dict(backbone) or None),
+                        rest.lower(params, left, right, vit_out).compile(compiler_options=opts or None)]
+            run = lambda p, l, r: programs[1](p, l, r, programs[0](p, l, r))  # noqa: E731
+    compile_s = time.perf_counter() - t0
+    mems = [c.memory_analysis() for c in programs]
+    temps = [getattr(m, "temp_size_in_bytes", 0) / 2 ** 20 for m in mems if m is not None]
+    return run, compile_s, (max(temps) if temps else None), backbone
+
+
+def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None, options="library",
+               convs="library"):
     cfg = get_config(preset).replace(dtype=dtype)
     params = _cached_params(preset, params_cache)
     if flops_cache is not None and (preset, h, w, dtype) not in flops_cache:
@@ -117,17 +169,14 @@ def bench_case(preset, h, w, iters, dtype, runs, params_cache, flops_cache=None,
     rng = np.random.default_rng(0)
     left = jnp.asarray(rng.uniform(0, 255, (1, h, w, 3)).astype(np.float32))
     right = jnp.roll(left, -8, axis=2)
-    fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
-    t0 = time.perf_counter()
-    opts = _options(cfg, options)
-    compiled = fn.lower(params, left, right).compile(compiler_options=opts or None)
-    compile_s = time.perf_counter() - t0
-    mem = compiled.memory_analysis()
-    temp_mb = getattr(mem, "temp_size_in_bytes", 0) / 2 ** 20 if mem is not None else None
-    sec = _time(compiled, (params, left, right), runs)
+    run, compile_s, temp_mb, backbone = _compiled_forward(params, cfg, left, right, iters, options, convs)
+    sec = _time(run, (params, left, right), runs)
     row = dict(preset=preset, size=[h, w], iters=iters, dtype=dtype, compile_s=round(compile_s, 2),
                seconds=round(sec, 4), xla_temp_mb=None if temp_mb is None else round(temp_mb, 1),
-               peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind, xla_options=opts)
+               peak_rss_mb=round(_rss_mb(), 1), device=jax.devices()[0].device_kind,
+               xla_options=_options(cfg, options), convolutions=convs)
+    if backbone is not None:
+        row["backbone_xla_options"] = dict(backbone)  # DINOv2 compiled as a program of its own
     if flops_cache is not None:
         f = flops_cache[(preset, h, w, dtype)]
         total = f["fixed_gflop"] + iters * f["per_iter_gflop"]
@@ -284,6 +333,9 @@ def main(argv=None):
                     help="also time the fixed part stage by stage (ViT, heads, feature transfer, ...)")
     ap.add_argument("--xla-options", choices=("library", "xla"), default="library",
                     help="library: the XLA options predict compiles with (ps_jax.xla_options); xla: XLA's defaults")
+    ap.add_argument("--convolutions", choices=("library", "xla"), default="library",
+                    help="library: the 3x3 convolutions predict traces (ps_jax.winograd where planned); "
+                         "xla: XLA's convolution everywhere")
     ap.add_argument("--no-flops", action="store_true", help="skip the FLOP accounting")
     ap.add_argument("--no-peak", action="store_true", help="skip the float32 / bfloat16 matmul peak probe")
     args = ap.parse_args(argv)
@@ -306,7 +358,8 @@ def main(argv=None):
                         print(json.dumps(row), flush=True)
                 rows = []
                 for it in args.iters:
-                    r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops, args.xla_options)
+                    r = bench_case(preset, h, w, it, dtype, args.runs, cache, flops, args.xla_options,
+                                   args.convolutions)
                     rows.append(r)
                     print(json.dumps(r), flush=True)
                 if len(rows) >= 2:  # linear fit: fixed cost + per-iteration cost

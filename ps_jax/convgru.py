@@ -29,9 +29,9 @@ class ConvGRU(nn.Module):
         f = h.shape[-1]
         cz, cr, cq = czrq
         hx = jnp.concatenate([h, *x], -1)
-        z = jax.nn.sigmoid(Conv(f, 3, padding=1, name="convz")(hx) + cz)
-        r = jax.nn.sigmoid(Conv(f, 3, padding=1, name="convr")(hx) + cr)
-        q = jnp.tanh(Conv(f, 3, padding=1, name="convq")(jnp.concatenate([r * h, *x], -1)) + cq)
+        z = jax.nn.sigmoid(Conv(f, 3, padding=1, winograd=True, name="convz")(hx) + cz)
+        r = jax.nn.sigmoid(Conv(f, 3, padding=1, winograd=True, name="convr")(hx) + cr)
+        q = jnp.tanh(Conv(f, 3, padding=1, winograd=True, name="convq")(jnp.concatenate([r * h, *x], -1)) + cq)
         return (1 - z) * h + z * q
 
 

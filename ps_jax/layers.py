@@ -33,6 +33,9 @@ class Conv(nn.Module):
     use_bias: bool = True
     ndim: int = 2
     zero_init: bool = False  # kernel and bias start at 0 (a residual branch that starts closed)
+    # Winograd's form where `ps_jax.winograd.plan` takes the shape: set in the recurrent
+    # unit, run 32 times per pair; elsewhere it saved no time and cost memory
+    winograd: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -44,7 +47,7 @@ class Conv(nn.Module):
         if self.ndim == 3:
             y = ops.conv3d(x, kernel, self.stride, self.padding)
         else:
-            y = ops.conv2d(x, kernel, self.stride, self.padding)
+            y = ops.conv2d(x, kernel, self.stride, self.padding, winograd=self.winograd)
         if self.use_bias:
             y = y + initializers.param(self, "bias", init, (self.features,)).astype(y.dtype)
         return y
@@ -92,6 +95,7 @@ class BasicConv(nn.Module):
     norm: bool = True
     ndim: int = 2
     deconv: bool = False
+    winograd: bool = False  # see `Conv`
 
     @nn.compact
     def __call__(self, x):
@@ -100,7 +104,7 @@ class BasicConv(nn.Module):
                               use_bias=False, ndim=self.ndim, name="conv")(x)
         else:
             x = Conv(self.features, self.kernel_size, self.stride, self.padding,
-                     use_bias=False, ndim=self.ndim, name="conv")(x)
+                     use_bias=False, ndim=self.ndim, winograd=self.winograd, name="conv")(x)
         if self.norm:
             x = ops.instance_norm(x)
         if self.act == "leaky":
@@ -139,9 +143,11 @@ class LayerNorm(nn.Module):
 class ResidualConvUnit(nn.Module):
     """DPT RCU: relu -> conv3x3 -> relu -> conv3x3 -> + input (no BN)."""
 
+    winograd: bool = False  # see `Conv`
+
     @nn.compact
     def __call__(self, x):
         c = x.shape[-1]
-        y = Conv(c, 3, padding=1, name="conv1")(jax.nn.relu(x))
-        y = Conv(c, 3, padding=1, name="conv2")(jax.nn.relu(y))
+        y = Conv(c, 3, padding=1, winograd=self.winograd, name="conv1")(jax.nn.relu(x))
+        y = Conv(c, 3, padding=1, winograd=self.winograd, name="conv2")(jax.nn.relu(y))
         return y + x

@@ -42,6 +42,20 @@ def normalize_image(img):
     return (img / 255.0 - mean) / std, (small / 255.0 - mean) / std
 
 
+def vit_input(cfg: PromptStereoConfig, left, right):
+    """DINOv2's input: both views `[B,H,W,3]` RGB 0..255 resized and normalised
+    (`normalize_image`), stacked left then right -> `[2B,7H/8,7W/8,3]` in cfg.dtype."""
+    small = [normalize_image(ops.at_least_f32(x))[1] for x in (left, right)]
+    return jnp.concatenate(small, 0).astype(jnp.dtype(cfg.dtype))
+
+
+def encode_vit(params, cfg: PromptStereoConfig, left, right):
+    """The frozen DINOv2 alone: -> (maps, cls) as `FNet` computes them, for
+    `forward(..., vit_out=)` (a separate program can compile with other XLA options)."""
+    vit = DinoVisionTransformer(cfg.vit)
+    return vit.apply({"params": params["fnet"]["pretrained"]}, vit_input(cfg, left, right))
+
+
 def refine_levels(cfg: PromptStereoConfig) -> int:
     """Hidden-state levels the recurrent unit takes (the PRU 4, the ConvGRU 3)."""
     return 4 if cfg.recurrent_unit == "pru" else 3
@@ -53,9 +67,13 @@ class FNet(nn.Module):
     cfg: PromptStereoConfig
 
     @nn.compact
-    def __call__(self, vit_in, batch: int):
+    def __call__(self, vit_in, batch: int, vit_out=None):
+        """vit_out: DINOv2's (maps, cls) of `vit_in` computed elsewhere (`encode_vit`),
+        so the backbone can run as a program of its own."""
         cfg = self.cfg
-        maps, cls = DinoVisionTransformer(cfg.vit, name="pretrained")(vit_in)
+        if vit_out is None:
+            vit_out = DinoVisionTransformer(cfg.vit, name="pretrained")(vit_in)
+        maps, cls = vit_out
         detach = jax.lax.stop_gradient if cfg.detach_backbone else (lambda x: x)
         maps = [detach(m) for m in maps]  # frozen backbone (no_grad upstream)
         mono_ctx, mono_depth = DPTHead(cfg.features, cfg.out_channels, name="mono_head")(
@@ -82,17 +100,13 @@ class InitialStage(nn.Module):
     cfg: PromptStereoConfig
 
     @nn.compact
-    def __call__(self, left, right, train: bool = False, backbone_images=None):
+    def __call__(self, left, right, train: bool = False, backbone_images=None, vit_out=None):
         cfg = self.cfg
         dt = jnp.dtype(cfg.dtype)
         b = left.shape[0]
-        stem_l, vit_l = normalize_image(ops.at_least_f32(left))
-        stem_r, vit_r = normalize_image(ops.at_least_f32(right))
-        if backbone_images is not None:
-            vit_l = normalize_image(ops.at_least_f32(backbone_images[0]))[1]
-            vit_r = normalize_image(ops.at_least_f32(backbone_images[1]))[1]
-        vit_in = jnp.concatenate([vit_l, vit_r], 0).astype(dt)
-        out = FNet(cfg, name="fnet")(vit_in, b)
+        stem_l, stem_r = (normalize_image(ops.at_least_f32(x))[0] for x in (left, right))
+        vit_in = vit_input(cfg, *(backbone_images or (left, right)))
+        out = FNet(cfg, name="fnet")(vit_in, b, vit_out)
         feats = out["feats"]
         stem_in = jnp.concatenate([stem_l, stem_r], 0)
         stems = stem(stem_in.astype(dt), cfg.stem_dim)
@@ -202,7 +216,7 @@ def init_unit_params(cfg: PromptStereoConfig, key, height: int = 64, width: int 
 
 def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool = False,
             stop_disp_grad: bool = True, intermediates: bool = False, tol: Optional[float] = None,
-            backbone_images=None):
+            backbone_images=None, vit_out=None):
     """The whole model. left/right `[B,H,W,3]` RGB 0..255, H and W multiples of 32.
 
     Test mode returns {"disp": `[B,H,W]` full-res px, "disp_iters": `[iters,B,h,w]`,
@@ -215,10 +229,11 @@ def forward(params, cfg: PromptStereoConfig, left, right, iters=32, train: bool 
     through all iterations. `intermediates` adds "stages": every named stage of the
     initial stage and iteration 0's internals under the reference's names.
     `backbone_images` (left, right): the pair the frozen, detached branch (DINOv2 and
-    the mono head) sees instead of left/right (see `InitialStage`).
+    the mono head) sees instead of left/right (see `InitialStage`). `vit_out`: that
+    branch's DINOv2 output, `encode_vit(params, cfg, *backbone pair)`, computed before.
     """
     enc_p, unit_p = split_params(params)
-    e = InitialStage(cfg).apply({"params": enc_p}, left, right, train, backbone_images)
+    e = InitialStage(cfg).apply({"params": enc_p}, left, right, train, backbone_images, vit_out)
     unit = build_recurrent_unit(cfg)
     r = refine(unit, unit_p, e["unit_inputs"], e["volume"], e["disp0"], iters, train=train,
                stop_disp_grad=stop_disp_grad, remat=cfg.remat, unroll=cfg.unroll, tol=tol)

@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import winograd as winograd_form
+
 HIGHEST = lax.Precision.HIGHEST
 
 
@@ -41,18 +43,29 @@ def einsum(spec, a, b):
     return jnp.einsum(spec, a, b, preferred_element_type=accumulation(a)).astype(a.dtype)
 
 
-def conv2d(x, kernel, stride=1, padding=0, dilation=1):
+def conv2d(x, kernel, stride=1, padding=0, dilation=1, winograd: bool = False):
     """2-D convolution. x `[B,H,W,C]`, kernel `[kh,kw,C,O]` -> `[B,H',W',O]`.
 
-    Padding is explicit (torch semantics), never 'SAME'.
+    Padding is explicit (torch semantics), never 'SAME'. `winograd`: a 3x3 stride-1
+    padding-1 convolution of a shape `winograd.plan` takes runs as Winograd's products
+    when lowered for the CPU.
     """
     s = (stride, stride) if isinstance(stride, int) else tuple(stride)
     kernel = kernel.astype(x.dtype)
     if kernel.shape[0] == kernel.shape[1] == 1 and s == (1, 1) and padding == 0:
         return einsum("bhwc,co->bhwo", x, kernel[0, 0])
-    return lax.conv_general_dilated(
-        x, kernel, s, _pairs(padding, 2), rhs_dilation=(dilation, dilation),
-        dimension_numbers=_DN2, preferred_element_type=accumulation(x)).astype(x.dtype)
+    def direct(x, kernel):
+        return lax.conv_general_dilated(
+            x, kernel, s, _pairs(padding, 2), rhs_dilation=(dilation, dilation),
+            dimension_numbers=_DN2, preferred_element_type=accumulation(x)).astype(x.dtype)
+
+    if winograd and s == (1, 1) and dilation == 1 and _pairs(padding, 2) == [(1, 1), (1, 1)]:
+        block = winograd_form.plan(x.shape, kernel.shape, x.dtype)
+        if block is not None:  # wide 3x3 convolutions on the CPU: 16 products per tile, not 36
+            # per platform at lowering: an artefact exported for a GPU keeps its convolution
+            return lax.platform_dependent(x, kernel, cpu=functools.partial(winograd_form.conv3x3, block=block),
+                                          default=direct)
+    return direct(x, kernel)
 
 
 def conv3d(x, kernel, stride=1, padding=0):

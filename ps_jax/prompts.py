@@ -20,13 +20,15 @@ class PromptEncoder(nn.Module):
 
     hidden: int
     out: int
+    winograd: bool = False  # see `layers.Conv`
 
     def setup(self):
+        w = self.winograd
         self.convc1 = Conv(self.hidden, 1)
-        self.convc2 = Conv(self.hidden, 3, padding=1)
+        self.convc2 = Conv(self.hidden, 3, padding=1, winograd=w)
         self.convd1 = Conv(self.hidden, 7, padding=3)
-        self.convd2 = Conv(self.hidden, 3, padding=1)
-        self.conv = Conv(self.out, 3, padding=1)
+        self.convd2 = Conv(self.hidden, 3, padding=1, winograd=w)
+        self.conv = Conv(self.out, 3, padding=1, winograd=w)
 
     def context(self, c_in):
         """c_in `[B,h,w,Cc]` -> `[B,h,w,hidden]`."""

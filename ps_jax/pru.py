@@ -25,20 +25,20 @@ class PRU(nn.Module):
     @nn.compact
     def __call__(self, x0, x1=None, cues=None):
         f = x0.shape[-1]
-        rcu1 = ResidualConvUnit(name="resConfUnit1")
+        rcu1 = ResidualConvUnit(winograd=True, name="resConfUnit1")
         out = x0
         if x1 is not None:
             out = out + rcu1(x1)
         elif self.is_initializing():
             rcu1(x0)  # the coarsest level never gets x1; the tensors stay in checkpoints
-        out = ResidualConvUnit(name="resConfUnit2")(out)
+        out = ResidualConvUnit(winograd=True, name="resConfUnit2")(out)
         if self.prompts and self.prompt_block == "merged":
-            r = BasicConv(f, 3, 1, 1, name="resConfUnitPrompt_0")(
+            r = BasicConv(f, 3, 1, 1, winograd=True, name="resConfUnitPrompt_0")(
                 jnp.concatenate([cues[p] for p in self.prompts], -1))
             out = out + Conv(f, 1, name="resConfUnitPrompt_1")(r)
         else:
             for p in self.prompts:
-                r = BasicConv(f, 3, 1, 1, name=f"resConfUnit{p}_0")(cues[p])
+                r = BasicConv(f, 3, 1, 1, winograd=True, name=f"resConfUnit{p}_0")(cues[p])
                 out = out + Conv(f, 1, zero_init=self.prompt_block == "zero_init",
                                  name=f"resConfUnit{p}_1")(r)
         return Conv(f, 1, name="out_conv")(out)
@@ -56,7 +56,7 @@ class PRUUnit(RecurrentUnit):
     def setup(self):
         f = self.features
         self.setup_shared(self.structure_prompt)
-        self.update = [[BasicConv(f, 3, 1, 1), Conv(f, 1)] for _ in range(4)]
+        self.update = [[BasicConv(f, 3, 1, 1, winograd=True), Conv(f, 1)] for _ in range(4)]
         prompts = (("Structure",) if self.structure_prompt else ()) + (("Motion",) if self.motion_prompt else ())
         self.stereo_pru = [PRU(prompts if i == 0 else (), self.prompt_block) for i in range(4)]
 

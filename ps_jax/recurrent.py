@@ -46,7 +46,7 @@ class DispHead(nn.Module):
     @nn.compact
     def __call__(self, x):
         from . import ops
-        h = jax.nn.relu(Conv(x.shape[-1], 3, padding=1, name="conv1")(x))
+        h = jax.nn.relu(Conv(x.shape[-1], 3, padding=1, winograd=True, name="conv1")(x))
         return ops.at_least_f32(Conv(1, 3, padding=1, name="conv2")(h)[..., 0])
 
 
@@ -62,10 +62,10 @@ class RecurrentUnit(nn.Module):
         `structure_prompt`) and the delta and mask heads."""
         f = self.features
         if structure_prompt:
-            self.structure_encoder = PromptEncoder(f // 2, f - 1)
-        self.motion_encoder = PromptEncoder(f // 2, f - 1)
+            self.structure_encoder = PromptEncoder(f // 2, f - 1, winograd=True)
+        self.motion_encoder = PromptEncoder(f // 2, f - 1, winograd=True)
         self.disp_head = DispHead()
-        self.mask_0 = Conv(f, 3, padding=1)
+        self.mask_0 = Conv(f, 3, padding=1, winograd=True)
         self.mask_2 = Conv(self.mask_channels, 1)
 
     def mask(self, state):

@@ -9,11 +9,13 @@ in `<user cache>/ps-jax/traces`:
 
 - `shapes-<key>.json`: `model.param_shapes(cfg)` as {"a/b/kernel": [shape, dtype]}.
 - `predict-<key>.bin`: `jax.export` of `api._predict` for one config, parameter
-  layout and padded input shape (the iteration count and tolerance stay arguments).
+  layout and padded input shape (the iteration count and tolerance stay arguments);
+  `predict-backbone-<key>.bin` and `predict-rest-<key>.bin` where DINOv2 compiles as
+  a program of its own (`xla_options.backbone_options`).
 
 The key hashes everything a trace depends on: the config, the shapes and dtypes of
 the parameters and inputs, the versions of jax, jaxlib and flax, the jax options
-that change a trace (x64, default matmul precision), the backend, and the source of
+that change a trace (x64, default matmul precision, PS_JAX_WINOGRAD), the backend, and the source of
 this package, so any edit of the model makes new entries. Entries are written whole
 (a temporary file renamed into place), so processes may share the folder; an entry
 that does not read back is traced again and rewritten. A user who set their own
@@ -32,7 +34,7 @@ from typing import Callable, Optional
 import jax
 import numpy as np
 
-from . import compile_cache, fileio, tree, xla_options
+from . import compile_cache, fileio, tree, winograd, xla_options
 
 
 def folder() -> Optional[Path]:
@@ -65,7 +67,7 @@ def _versions() -> dict:
 
 def key(kind: str, **fields) -> str:
     """A hex digest of `fields` plus what every trace depends on."""
-    payload = dict(fields, kind=kind, source=_source_digest(), versions=_versions(),
+    payload = dict(fields, kind=kind, source=_source_digest(), versions=_versions(), winograd=winograd.enabled(),
                    backend=jax.default_backend(), x64=bool(jax.config.jax_enable_x64),
                    precision=str(jax.config.jax_default_matmul_precision))
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:32]
@@ -121,20 +123,34 @@ def predict_program(cfg, params, left) -> Callable:
     """The inference for `api._predict`'s arguments `(params, left, right, iters
     int32, tol float32)`: when the trace cache is on, the exported program compiled
     ahead of the call (loaded from the compilation cache when it holds it), else
-    `api._predict` itself; both compiled with `xla_options.compiler_options(cfg)`."""
+    `api.jitted_predict`; both compiled with `xla_options.compiler_options(cfg)`, and
+    where `xla_options.backbone_options(cfg)` says so, DINOv2 first as a program of its own."""
     if folder() is None:
-        from .api import predict_jit
-        return functools.partial(predict_jit(cfg), cfg=cfg)
+        from .api import jitted_predict
+        return jitted_predict(cfg)
     treedef, avals = _avals(params)
-    return _exported_program(cfg, treedef, avals, tuple(left.shape), np.dtype(left.dtype).name,
-                             xla_options.compiler_options(cfg))
+    fields = (cfg, treedef, avals, tuple(left.shape), np.dtype(left.dtype).name)
+    options, backbone_options = xla_options.compiler_options(cfg), xla_options.backbone_options(cfg)
+    if backbone_options is None:
+        return _exported_program(*fields, options)
+    backbone = _exported_program(*fields, backbone_options, "backbone")
+    rest = _exported_program(*fields, options, "rest")
+
+    def run(params, left, right, iters, tol):
+        return rest(params, left, right, iters, tol, backbone(params, left, right))
+
+    return run
 
 
 @functools.lru_cache(maxsize=32)
-def _exported_program(cfg, treedef, avals, shape, dtype, options=()) -> Callable:
-    from .api import _predict
+def _exported_program(cfg, treedef, avals, shape, dtype, options=(), part="whole") -> Callable:
+    """One program of the inference, exported (or read back) and compiled: "whole"
+    (`api._predict`), or "backbone" (`api._backbone_fn`) and "rest" (`_predict_fn`
+    taking the backbone's output)."""
+    from .api import _backbone_fn, _predict, _predict_fn
 
-    path = folder() / f"predict-{key('predict', cfg=dataclasses.asdict(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
+    kind = "predict" if part == "whole" else f"predict-{part}"
+    path = folder() / f"{kind}-{key(kind, cfg=dataclasses.asdict(cfg), params=[str(treedef), avals], shape=shape, dtype=dtype)}.bin"
     raw = _read(path)
     exported = None
     if raw is not None:
@@ -144,9 +160,18 @@ def _exported_program(cfg, treedef, avals, shape, dtype, options=()) -> Callable
             exported = None
     params = jax.tree_util.tree_unflatten(treedef, [jax.ShapeDtypeStruct(s, t) for s, t in avals])
     image = jax.ShapeDtypeStruct(shape, dtype)
-    args = (params, image, image, jax.ShapeDtypeStruct((), np.int32), jax.ShapeDtypeStruct((), np.float32))
+    scalars = (jax.ShapeDtypeStruct((), np.int32), jax.ShapeDtypeStruct((), np.float32))
+    backbone = functools.partial(_backbone_fn, cfg=cfg)
+    if part == "backbone":
+        fn, args = backbone, (params, image, image)
+    elif part == "rest":
+        vit_out = jax.eval_shape(backbone, params, image, image)
+        fn = lambda p, l, r, i, t, v: _predict_fn(p, l, r, i, t, cfg, v)  # noqa: E731
+        args = (params, image, image) + scalars + (vit_out,)
+    else:
+        fn, args = functools.partial(_predict, cfg=cfg), (params, image, image) + scalars
     if exported is None:
-        exported = jax.export.export(jax.jit(functools.partial(_predict, cfg=cfg)))(*args)
+        exported = jax.export.export(jax.jit(fn))(*args)
         _write(path, bytes(exported.serialize()))
     # the exported program does not depend on XLA's options; the compiled one (and its
     # compilation-cache key) does

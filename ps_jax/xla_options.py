@@ -5,11 +5,12 @@ XLA:CPU (jaxlib 0.10) hands convolutions and dots to YNNPACK by default. Measure
 and skip YNNPACK's kernel setup on the first run after compiling or loading (about 0.7 s
 of a one-pair process); on an x86 CPU without AVX-512 (Zen 3) Eigen is also faster for
 `small` at 32 iterations (0.82-0.89x the default's time: the iterations' convolutions
-and 1x1 dots), while on an AVX-512 CPU (Intel, AMX) YNNPACK was 5-10 % faster for it;
-for ViT-L on Zen 3 neither wins at every size (0.85-0.91x at 256x512, 1.08x at
-384x768: its ViT's dots are faster on YNNPACK). So tiny-width models, and models up to
-small's width on an x86 CPU without AVX-512, compile without the YNNPACK fusion; the
-rest keep XLA's defaults.
+and 1x1 dots) and for ViT-L's iterations once their wide 3x3 convolutions are Winograd
+products (`ps_jax.winograd`: 0.65 s per iteration against 0.80 s on YNNPACK), while
+ViT-L's DINOv2 dots are faster on YNNPACK (the fixed part 7.0 s against 8.1 s), so
+there DINOv2 compiles as a program of its own with the default (`backbone_options`).
+On an AVX-512 CPU (Intel, AMX) YNNPACK was 5-10 % faster for `small`; models wider
+than tiny keep XLA's defaults there and wherever the CPU is unknown.
 The choice is per compilation (jax's `compiler_options`), so it reaches no other jax
 program of the process, and a user whose XLA_FLAGS names the option keeps theirs.
 """
@@ -24,7 +25,7 @@ import jax
 
 YNN_FUSION = "xla_cpu_experimental_ynn_fusion_type"
 EIGEN_MAX_FEATURES = 32  # the tiny preset's DPT width: Eigen on every CPU
-EIGEN_MAX_FEATURES_AVX2 = 64  # small's: Eigen on x86 without AVX-512 (ViT-L is 256)
+EIGEN_MAX_FEATURES_AVX2 = 64  # small's: one program; wider (ViT-L) splits off DINOv2
 
 
 @functools.lru_cache(maxsize=None)
@@ -55,6 +56,16 @@ def compiler_options(cfg, backend: Optional[str] = None, avx512: Optional[bool] 
     off = ((YNN_FUSION, ""),)  # empty list of fusion types: convolutions and dots stay with Eigen
     if cfg.features <= EIGEN_MAX_FEATURES:
         return off
-    if cfg.features <= EIGEN_MAX_FEATURES_AVX2 and (cpu_has_avx512() if avx512 is None else avx512) is False:
-        return off
+    if (cpu_has_avx512() if avx512 is None else avx512) is False:
+        return off  # ViT-L too: its iterations' Winograd products (`ps_jax.winograd`) are Eigen's
+    return ()
+
+
+def backbone_options(cfg, backend: Optional[str] = None, avx512: Optional[bool] = None
+                     ) -> Optional[Tuple[Tuple[str, str], ...]]:
+    """The options DINOv2 compiles with as a program of its own (`model.encode_vit`),
+    or None where it stays in the one inference program. ViT-L on an x86 CPU without
+    AVX-512: its large dots are faster on YNNPACK (XLA's default), the rest on Eigen."""
+    if cfg.features <= EIGEN_MAX_FEATURES_AVX2 or compiler_options(cfg, backend, avx512) == ():
+        return None
     return ()

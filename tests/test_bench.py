@@ -112,3 +112,23 @@ def test_bench_compiles_with_the_library_options_unless_asked_for_xlas(monkeypat
     assert bench._options(get_config("tiny"), "library") == bench._options(get_config("small"), "library") == off
     monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: True)
     assert bench._options(get_config("small"), "library") == {} == bench._options(get_config("tiny"), "xla")
+
+
+def test_bench_runs_dinov2_on_its_own_where_predict_does_and_can_turn_winograd_off(tiny, monkeypatch):
+    from ps_jax import winograd, xla_options
+
+    params, cfg = tiny
+    rng = np.random.default_rng(0)
+    left = jnp.asarray(rng.uniform(0, 255, (1, 64, 128, 3)).astype(np.float32))
+    right = jnp.roll(left, -4, axis=2)
+    one, _, temp, backbone = bench._compiled_forward(params, cfg, left, right, 3, "library", "library")
+    assert backbone is None and temp > 0
+    monkeypatch.setattr(xla_options, "backbone_options", lambda cfg, *a, **k: ())
+    split, _, _, backbone = bench._compiled_forward(params, cfg, left, right, 3, "library", "library")
+    assert backbone == ()
+    np.testing.assert_allclose(np.asarray(split(params, left, right)), np.asarray(one(params, left, right)),
+                               rtol=0, atol=1e-4)
+    shape = ((1, 64, 128, 256), (3, 3, 256, 256), np.float32)
+    with bench._convolutions("xla"):
+        assert winograd.plan(*shape, avx512=False) is None
+    assert winograd.plan(*shape, avx512=False) == (16, 64)  # restored after the block

@@ -9,7 +9,7 @@ from ps_jax import api, get_config, xla_options
 DISP_TOL = 1e-3  # px: the whole-model parity bound (tests/test_model.py)
 
 
-def test_tiny_compiles_without_ynnpack_small_without_avx512_and_vitl_keeps_the_default(monkeypatch):
+def test_tiny_compiles_without_ynnpack_wider_models_without_avx512_and_vitl_splits_off_dinov2(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     off = ((xla_options.YNN_FUSION, ""),)
     assert xla_options.compiler_options(get_config("tiny"), "cpu") == off
@@ -18,14 +18,23 @@ def test_tiny_compiles_without_ynnpack_small_without_avx512_and_vitl_keeps_the_d
     assert xla_options.compiler_options(get_config("small"), "cpu", avx512=False) == off
     assert xla_options.compiler_options(get_config("small-convgru"), "cpu", avx512=False) == off
     assert xla_options.compiler_options(get_config("small"), "cpu", avx512=True) == ()
-    for avx512 in (False, True):
-        assert xla_options.compiler_options(get_config("vitl"), "cpu", avx512=avx512) == ()
+    # ViT-L: the iterations on Eigen, DINOv2 a program of its own on XLA's default, without
+    # AVX-512; one program on XLA's defaults with it
+    assert xla_options.compiler_options(get_config("vitl"), "cpu", avx512=False) == off
+    assert xla_options.backbone_options(get_config("vitl"), "cpu", avx512=False) == ()
+    assert xla_options.compiler_options(get_config("vitl"), "cpu", avx512=True) == ()
+    assert xla_options.backbone_options(get_config("vitl"), "cpu", avx512=True) is None
+    for name in ("tiny", "small"):  # one program
+        for avx512 in (False, True):
+            assert xla_options.backbone_options(get_config(name), "cpu", avx512=avx512) is None
+    assert xla_options.backbone_options(get_config("vitl"), "gpu", avx512=False) is None
     assert xla_options.compiler_options(get_config("tiny"), "cpu", avx512=True) == off
     assert xla_options.cpu_has_avx512() in (True, False, None)
     assert xla_options.compiler_options(get_config("tiny"), "gpu") == ()  # a CPU option only
     # the user's own setting, any value, is left alone
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot --xla_force_host_platform_device_count=1")
     assert xla_options.compiler_options(get_config("tiny"), "cpu") == ()
+    assert xla_options.backbone_options(get_config("vitl"), "cpu", avx512=False) is None
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
     assert xla_options.compiler_options(get_config("tiny"), "cpu") == off
     # predict_jit hands back one jitted function per option set
@@ -34,6 +43,34 @@ def test_tiny_compiles_without_ynnpack_small_without_avx512_and_vitl_keeps_the_d
     monkeypatch.setattr(xla_options, "cpu_has_avx512", lambda: False)
     assert api.predict_jit(get_config("small")) is api.predict_jit(get_config("tiny"))
     assert api.predict_jit(get_config("tiny")) is api.predict_jit(get_config("tiny")) is not api._predict
+    assert api.backbone_jit(get_config("small")) is None
+    assert api.backbone_jit(get_config("vitl")) is api.backbone_jit(get_config("vitl")) is not None
+
+
+def test_dinov2_as_a_program_of_its_own_gives_the_one_programs_disparity(tiny_params, golden, monkeypatch,
+                                                                          tmp_path):
+    """The tiny model run as ViT-L runs without AVX-512 (DINOv2 compiled on its own, its
+    output handed to the rest), through the plain jitted path and the trace cache: the
+    one program's disparity, and the original's (tiny golden, 32 iterations)."""
+    import ps_jax
+    from ps_jax import trace_cache
+
+    params, cfg = tiny_params
+    z = golden("case_64x128_b1")
+    left, right = (np.asarray(nhwc(z[k]), np.float32)[0] for k in ("left", "right"))
+    model = ps_jax.Model(params, cfg)
+    monkeypatch.setattr(trace_cache, "folder", lambda: None)
+    one = model.predict(left, right, iters=32)
+    monkeypatch.setattr(xla_options, "backbone_options", lambda cfg, *a, **k: ())
+    plain = model.predict(left, right, iters=32)
+    monkeypatch.setattr(trace_cache, "folder", lambda: tmp_path)
+    cached = model.predict(left, right, iters=32)
+    entries = sorted(p.name.split("-")[1] for p in tmp_path.glob("predict-*.bin"))
+    assert entries == ["backbone", "rest"], entries
+    ref = nhwc(z["disp_up_final"])[0, ..., 0]
+    for split in (plain, cached):
+        assert np.abs(split - one).max() < 1e-4
+        assert np.abs(split - ref).max() < DISP_TOL
 
 
 def test_the_chosen_program_has_no_ynnpack_fusion_and_the_original_disparity(tiny_params, golden, monkeypatch):
