@@ -165,9 +165,12 @@ def _exported_program(cfg, treedef, avals, shape, dtype, options=(), part="whole
     if part == "backbone":
         fn, args = backbone, (params, image, image)
     elif part == "rest":
-        vit_out = jax.eval_shape(backbone, params, image, image)
         fn = lambda p, l, r, i, t, v: _predict_fn(p, l, r, i, t, cfg, v)  # noqa: E731
-        args = (params, image, image) + scalars + (vit_out,)
+        if exported is not None:  # the backbone's output shapes as exported: nothing traced again
+            args, _ = jax.tree_util.tree_unflatten(
+                exported.in_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.in_avals])
+        else:
+            args = (params, image, image) + scalars + (jax.eval_shape(backbone, params, image, image),)
     else:
         fn, args = functools.partial(_predict, cfg=cfg), (params, image, image) + scalars
     if exported is None:

@@ -67,6 +67,17 @@ def test_dinov2_as_a_program_of_its_own_gives_the_one_programs_disparity(tiny_pa
     cached = model.predict(left, right, iters=32)
     entries = sorted(p.name.split("-")[1] for p in tmp_path.glob("predict-*.bin"))
     assert entries == ["backbone", "rest"], entries
+    # read back (as a second process would): neither program traces the model again
+    trace_cache._exported_program.cache_clear()
+    from ps_jax import model as model_lib
+
+    def untraced(*a, **k):
+        raise AssertionError("the model was traced on a trace-cache hit")
+
+    monkeypatch.setattr(model_lib, "forward", untraced)
+    monkeypatch.setattr(model_lib, "encode_vit", untraced)
+    np.testing.assert_array_equal(model.predict(left, right, iters=32), cached)
+    trace_cache._exported_program.cache_clear()
     ref = nhwc(z["disp_up_final"])[0, ..., 0]
     for split in (plain, cached):
         assert np.abs(split - one).max() < 1e-4
