@@ -7,8 +7,8 @@ transformed positions. The transforms are additions only (kernel: halves), so th
 result differs from the direct convolution by float32 rounding (about 1e-5 of the
 output's scale, closer to float64 than XLA's own). XLA:CPU runs the transforms as
 memory-bound passes, so the image is cut into blocks of 16 x 32..64 output pixels, each
-transformed, multiplied and transformed back by one step of a `lax.map`, while its data
-is still in cache.
+transformed, multiplied and transformed back by one step of a loop, while its data is
+still in cache.
 
 Measured on a 2-core Zen 3 (float32, best of 7, README "Speed"): 64x128 pixels,
 256 -> 256 channels 35-39 ms against XLA's 55-57 ms; 768 -> 256 136 against 171;
@@ -92,17 +92,40 @@ def _block(xp, u, bh: int, bw: int):
     return y.reshape(n, bh, bw, -1)
 
 
+def _blocks(x, bh: int, bw: int):
+    """x `[B,H,W,C]` -> `[nh*nw, B, bh+2, bw+2, C]`: each block's input with the
+    convolution's zero border (and zeros past the image), sliced and padded per block
+    so that no padded copy of the whole input is made."""
+    _, h, w, _ = x.shape
+    out = []
+    for i in range(-(-h // bh)):
+        for j in range(-(-w // bw)):
+            r0, r1, c0, c1 = i * bh - 1, (i + 1) * bh + 1, j * bw - 1, (j + 1) * bw + 1
+            part = x[:, max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)]
+            out.append(jnp.pad(part, ((0, 0), (max(-r0, 0), max(r1 - h, 0)),
+                                      (max(-c0, 0), max(c1 - w, 0)), (0, 0))))
+    return jnp.stack(out, 0)
+
+
 def conv3x3(x, kernel, block: Tuple[int, int]):
     """x `[B,H,W,C]`, kernel `[3,3,C,O]` -> `[B,H,W,O]`: torch's Conv2d(3, stride 1,
     padding 1) without bias, in `block` = (rows, columns) blocks (`plan`)."""
-    b, h, w, c = x.shape
+    # XLA would hoist the kernel transform out of the refinement loop and keep every
+    # transformed kernel for the whole loop (about 60 MB at ViT-L); tied to the input,
+    # it is made where it is used (a few MFLOP)
+    kernel, x = lax.optimization_barrier((kernel, x))
+    b, h, w, _ = x.shape
     bh, bw = block
     nh, nw = -(-h // bh), -(-w // bw)
-    # zero padding: the convolution's 1 pixel, then up to whole blocks (cropped below)
-    xp = jnp.pad(x, ((0, 0), (1, 1 + nh * bh - h), (1, 1 + nw * bw - w), (0, 0)))
-    blocks = jnp.stack([xp[:, i * bh:i * bh + bh + 2, j * bw:j * bw + bw + 2]
-                        for i in range(nh) for j in range(nw)], 0)  # [nh*nw, B, bh+2, bw+2, C]
+    blocks = _blocks(x, bh, bw)
     u = kernel_transform(kernel.astype(x.dtype))
-    out = lax.map(lambda xb: _block(xb, u, bh, bw), blocks)  # one block's data stays in cache
+    # the output blocks' buffer, zeros made from this input: a constant one would be
+    # shared by every such convolution and copied early, all copies alive together
+    zero = jnp.zeros((), x.dtype) * x[0, 0, 0, 0]
+    out = jnp.broadcast_to(zero, (nh * nw, b, bh, bw, kernel.shape[-1]))
+    # one block's data stays in cache through its transforms and products; every
+    # element of `out` is overwritten
+    out = lax.fori_loop(0, nh * nw, lambda i, o: lax.dynamic_update_index_in_dim(
+        o, _block(blocks[i], u, bh, bw), i, 0), out)
     out = out.reshape(nh, nw, b, bh, bw, -1).transpose(2, 0, 3, 1, 4, 5)
     return out.reshape(b, nh * bh, nw * bw, -1)[:, :h, :w]

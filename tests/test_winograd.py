@@ -62,6 +62,30 @@ def test_conv3x3_gradients_match_the_direct_convolution():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-5 * float(np.abs(b).max()))
 
 
+def test_in_a_loop_each_kernel_is_transformed_where_it_is_used():
+    """Three convolutions per step of a loop: XLA would hoist the three kernel
+    transforms out of the loop and hold them all (and a copy of one shared zero
+    buffer per convolution) for the whole loop. Measured (Eigen, 32x64, 256
+    channels): one call 14.3 MiB of temporaries, the loop 24.3 MiB, 38.3 MiB hoisted."""
+    eigen = {"xla_cpu_experimental_ynn_fusion_type": ""}
+    x = jax.ShapeDtypeStruct((1, 32, 64, 256), jnp.float32)
+    k = jax.ShapeDtypeStruct((3, 3, 256, 256), jnp.float32)
+    block = winograd.plan(x.shape, k.shape, jnp.float32, avx512=False)
+
+    def loop(y, k1, k2, k3):
+        step = lambda i, a: winograd.conv3x3(winograd.conv3x3(winograd.conv3x3(a, k1, block), k2, block), k3, block)
+        return jax.lax.fori_loop(0, 4, step, y)
+
+    def temps(fn, *args):
+        return jax.jit(fn).lower(*args).compile(eigen).memory_analysis().temp_size_in_bytes
+
+    one = temps(lambda y, k1: winograd.conv3x3(y, k1, block), x, k)
+    in_loop = temps(loop, x, k, k, k)
+    transformed, activation = 16 * 256 * 256 * 4, 32 * 64 * 256 * 4
+    # the loop's carry and its copy, and at most two transformed kernels beyond one call
+    assert in_loop <= one + 2 * transformed + 2 * activation, (one, in_loop)
+
+
 def test_plan_takes_only_the_shapes_measured_ahead():
     f32 = np.float32
     assert winograd.plan((1, 64, 128, 256), (3, 3, 256, 256), f32, False) == (16, 64)
