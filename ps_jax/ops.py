@@ -59,6 +59,10 @@ def conv2d(x, kernel, stride=1, padding=0, dilation=1, winograd: bool = False):
             x, kernel, s, _pairs(padding, 2), rhs_dilation=(dilation, dilation),
             dimension_numbers=_DN2, preferred_element_type=accumulation(x)).astype(x.dtype)
 
+    form = _tap_form(x, kernel) if s == (1, 1) and dilation == 1 else None
+    if form is not None:  # one input or one output channel: XLA:CPU's conv is slow there
+        return lax.platform_dependent(x, kernel, cpu=functools.partial(form, padding=_pairs(padding, 2)),
+                                      default=direct)
     if winograd and s == (1, 1) and dilation == 1 and _pairs(padding, 2) == [(1, 1), (1, 1)]:
         block = winograd_form.plan(x.shape, kernel.shape, x.dtype)
         if block is not None:  # wide 3x3 convolutions on the CPU: 16 products per tile, not 36
@@ -66,6 +70,63 @@ def conv2d(x, kernel, stride=1, padding=0, dilation=1, winograd: bool = False):
             return lax.platform_dependent(x, kernel, cpu=functools.partial(winograd_form.conv3x3, block=block),
                                           default=direct)
     return direct(x, kernel)
+
+
+TAP_BYTES = 4 * 2 ** 20  # the output-tap form's products per batch chunk: in cache (16 MB: 2.4x slower)
+
+
+def _tap_form(x, kernel):
+    """The stride-1 float32 convolutions computed as taps: one input channel (the prompt
+    encoders' 7x7 on a disparity map; XLA's conv 1.0 ms, the taps 0.6 ms at 64x128 -> 32)
+    or one output channel (the disparity head, the hourglass classifier; 0.5 -> 0.2 ms at
+    64x128 from 64 channels; the classifier 12.9 -> 5.8 ms for 48 x 64x128 x 24, 42 -> 20 ms
+    for 72 x 96x192 x 24)."""
+    if x.dtype != jnp.float32 or kernel.shape[0] * kernel.shape[1] == 1:
+        return None
+    if kernel.shape[2] == 1 and kernel.shape[-1] > 1:
+        return _input_taps
+    if kernel.shape[-1] == 1 and kernel.shape[2] > 1:
+        return _output_taps
+    return None
+
+
+def _input_taps(x, kernel, padding):
+    """x `[B,H,W,1]`: the sum over taps of the shifted image times the tap's `[O]` weights."""
+    kh, kw = kernel.shape[:2]
+    xp = jnp.pad(x, ((0, 0),) + tuple(padding) + ((0, 0),))
+    h, w = xp.shape[1] - kh + 1, xp.shape[2] - kw + 1
+    out = None
+    for i in range(kh):
+        for j in range(kw):
+            t = xp[:, i:i + h, j:j + w] * kernel[i, j, 0]
+            out = t if out is None else out + t
+    return out
+
+
+def _output_taps(x, kernel, padding):
+    """kernel `[kh,kw,C,1]`: one product of x with the taps' `[C, kh*kw]` weights, then the
+    sum of the taps' maps shifted into place; in batch chunks whose maps stay in cache."""
+    kh, kw, c, _ = kernel.shape
+    k = kernel.reshape(kh * kw, c).T
+
+    def chunk(xc):
+        z = jnp.einsum("bhwc,ct->bhwt", xc, k, precision=HIGHEST)
+        zp = jnp.pad(z, ((0, 0),) + tuple(padding) + ((0, 0),))
+        h, w = zp.shape[1] - kh + 1, zp.shape[2] - kw + 1
+        out = None
+        for i in range(kh):
+            for j in range(kw):
+                t = zp[:, i:i + h, j:j + w, i * kw + j]
+                out = t if out is None else out + t
+        return out[..., None]
+
+    b = x.shape[0]
+    per_image = x.shape[1] * x.shape[2] * kh * kw * 4
+    n = max(d for d in range(1, b + 1) if b % d == 0 and (d == 1 or d * per_image <= TAP_BYTES))
+    if n == b:
+        return chunk(x)
+    out = lax.map(chunk, x.reshape((b // n, n) + x.shape[1:]))
+    return out.reshape((b,) + out.shape[2:])
 
 
 def conv3d(x, kernel, stride=1, padding=0):

@@ -134,6 +134,51 @@ def test_conv2d_explicit_padding(k, s, p):
     assert np.abs(np.asarray(ours) - to_nhwc(ref)).max() < 1e-5
 
 
+@pytest.mark.parametrize("b,c,o,k,p,hw", [
+    (2, 1, 32, 7, 3, (37, 45)),   # the prompt encoders' 7x7 on a 1-channel map
+    (1, 1, 4, 5, 0, (9, 11)),
+    (1, 64, 1, 3, 1, (20, 30)),   # the disparity head's last conv
+    (30, 24, 1, 3, 1, (96, 128)),  # the classifier over folded disparities: 5 batch chunks of 6
+    (3, 5, 1, 3, 0, (10, 12)),
+])
+def test_conv2d_tap_forms_are_torchs_conv(b, c, o, k, p, hw):
+    import jax
+    x = rng.standard_normal((b, c) + hw).astype(np.float32)
+    w = (rng.standard_normal((o, c, k, k)) / np.sqrt(c * k * k)).astype(np.float32)
+    assert ops._tap_form(jnp.zeros((1, 4, 4, c)), jnp.zeros((k, k, c, o))) is not None
+    ref64 = to_nhwc(F.conv2d(t(x).double(), t(w).double(), padding=p))
+    ref32 = to_nhwc(F.conv2d(t(x), t(w), padding=p))
+    ours = np.asarray(jax.jit(lambda a, v: ops.conv2d(a, v, 1, p))(x.transpose(0, 2, 3, 1), w.transpose(2, 3, 1, 0)))
+    assert ours.shape == ref64.shape and ours.dtype == np.float32
+    # as close to the exact result as torch's own float32 convolution (within 2x)
+    err, torch_err = np.abs(ours - ref64).max(), np.abs(ref32 - ref64).max()
+    assert err <= 2 * torch_err + 1e-7, (err, torch_err)
+
+
+def test_conv2d_tap_forms_gradients_are_the_direct_convs():
+    import jax
+    x = rng.standard_normal((4, 18, 22, 8)).astype(np.float32)
+    for kernel in (rng.standard_normal((7, 7, 1, 6)).astype(np.float32), rng.standard_normal((3, 3, 8, 1)).astype(np.float32)):
+        xi = x[..., :kernel.shape[2]]
+        p = kernel.shape[0] // 2
+        g = rng.standard_normal(xi.shape[:3] + kernel.shape[-1:]).astype(np.float32)
+
+        def direct(a, v):
+            return jax.lax.conv_general_dilated(a, v, (1, 1), [(p, p)] * 2, dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                                precision=jax.lax.Precision.HIGHEST)
+
+        grads = [jax.jit(jax.grad(lambda a, v, f=f: jnp.sum(f(a, v) * g), argnums=(0, 1)))(xi, kernel)
+                 for f in (lambda a, v: ops.conv2d(a, v, 1, p), direct)]
+        for a, r in zip(*grads):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(r), rtol=0, atol=1e-5 * float(np.abs(r).max()))
+
+
+def test_conv2d_keeps_xlas_conv_where_taps_do_not_apply():
+    for x, k in [((1, 8, 8, 1), (1, 1, 1, 8)), ((1, 8, 8, 4), (3, 3, 4, 4)), ((1, 8, 8, 1), (3, 3, 1, 1))]:
+        assert ops._tap_form(jnp.zeros(x), jnp.zeros(k)) is None
+    assert ops._tap_form(jnp.zeros((1, 8, 8, 1), jnp.bfloat16), jnp.zeros((7, 7, 1, 8), jnp.bfloat16)) is None
+
+
 @pytest.mark.parametrize("shape", [(2, 5, 9, 13), (2, 3, 4, 6, 8)])
 def test_instance_norm(shape):
     x = (rng.standard_normal(shape) * 3 + 7).astype(np.float32)
