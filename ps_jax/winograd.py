@@ -111,7 +111,7 @@ def conv3x3(x, kernel, block: Tuple[int, int]):
     """x `[B,H,W,C]`, kernel `[3,3,C,O]` -> `[B,H,W,O]`: torch's Conv2d(3, stride 1,
     padding 1) without bias, in `block` = (rows, columns) blocks (`plan`)."""
     # XLA would hoist the kernel transform out of the refinement loop and keep every
-    # transformed kernel for the whole loop (about 60 MB at ViT-L); tied to the input,
+    # transformed kernel for the whole loop (about 75 MB at ViT-L); tied to the input,
     # it is made where it is used (a few MFLOP)
     kernel, x = lax.optimization_barrier((kernel, x))
     b, h, w, _ = x.shape

@@ -4,6 +4,7 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="op parity needs torch (pip install 'ps-jax[torch]')")
 import torch.nn.functional as F  # noqa: E402
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from ps_jax import ops  # noqa: E402
@@ -142,7 +143,6 @@ def test_conv2d_explicit_padding(k, s, p):
     (3, 5, 1, 3, 0, (10, 12)),
 ])
 def test_conv2d_tap_forms_are_torchs_conv(b, c, o, k, p, hw):
-    import jax
     x = rng.standard_normal((b, c) + hw).astype(np.float32)
     w = (rng.standard_normal((o, c, k, k)) / np.sqrt(c * k * k)).astype(np.float32)
     assert ops._tap_form(jnp.zeros((1, 4, 4, c)), jnp.zeros((k, k, c, o))) is not None
@@ -156,7 +156,6 @@ def test_conv2d_tap_forms_are_torchs_conv(b, c, o, k, p, hw):
 
 
 def test_conv2d_tap_forms_gradients_are_the_direct_convs():
-    import jax
     x = rng.standard_normal((4, 18, 22, 8)).astype(np.float32)
     for kernel in (rng.standard_normal((7, 7, 1, 6)).astype(np.float32), rng.standard_normal((3, 3, 8, 1)).astype(np.float32)):
         xi = x[..., :kernel.shape[2]]
