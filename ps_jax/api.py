@@ -113,11 +113,31 @@ class Model:
 
     def __init__(self, params, config: PromptStereoConfig, trained: bool = True, name: str = "promptstereo",
                  input_scale: float = 1.0):
-        self.params = jax.tree_util.tree_map(jnp.asarray, params)
+        # `convert.DeferredParams`: checked weights converted on first use of `params`
+        self._deferred = params if isinstance(params, convert.DeferredParams) else None
+        self._params = None if self._deferred is not None else jax.tree_util.tree_map(jnp.asarray, params)
         self.config = config
         self.trained = trained
         self.name = name
         self.input_scale = scaling.check_scale(input_scale)
+
+    @property
+    def params(self):
+        """The param tree (device arrays); weights `load_model` checked are converted here
+        the first time, after `predict` has compiled its first program."""
+        if self._params is None:
+            self._params = jax.tree_util.tree_map(jnp.asarray, self._deferred.load())
+            self._deferred = None
+        return self._params
+
+    @params.setter
+    def params(self, value):
+        self._params, self._deferred = jax.tree_util.tree_map(jnp.asarray, value), None
+
+    def param_shapes(self):
+        """The param tree's shapes and dtypes (arrays, or ShapeDtypeStructs while the
+        weights wait to be converted): nothing is loaded."""
+        return self._deferred.shapes if self._params is None else self._params
 
     def network_size(self, h: int, w: int) -> Tuple[int, int]:
         """The size the network sees for an `h x w` input (before padding)."""
@@ -171,7 +191,7 @@ class Model:
 
     def param_bytes(self) -> int:
         return int(sum(np.dtype(x.dtype).itemsize * int(np.prod(x.shape))
-                       for x in jax.tree_util.tree_leaves(self.params)))
+                       for x in jax.tree_util.tree_leaves(self.param_shapes())))
 
     def check_memory(self, height: int, width: int, batch: int = 1, max_memory: Optional[int] = None) -> int:
         """Estimated bytes of a call at this size; raises `memory.MemoryLimitError` (a
@@ -212,7 +232,8 @@ class Model:
             left, right = (scaling.resize_images_host(x, sh, sw) for x in (left, right))
         left, crop = pad_images(left)
         right, _ = pad_images(right)
-        program = trace_cache.predict_program(self.config, self.params, left)
+        # compiled (or read from the caches) before the weights take their memory
+        program = trace_cache.predict_program(self.config, self.param_shapes(), left)
         # tol is in the input's pixels; the network's updates are in its own
         tol = -1.0 if tol is None else float(tol) * sw / w
         disp, used = program(self.params, left, right, np.int32(iters), np.float32(tol))
@@ -274,6 +295,6 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
         if input_scale is None:
             input_scale = DEFAULT_WEIGHTS_INPUT_SCALE
     path = Path(path)
-    params, cfg, kind = convert.load_params(path, preset, max_disp, seed)
+    params, cfg, kind = convert.load_params(path, preset, max_disp, seed, defer=True)
     return Model(params, cfg.replace(dtype=dtype), trained=kind != "dav2", name=path.stem,
                  input_scale=1.0 if input_scale is None else input_scale)

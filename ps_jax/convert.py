@@ -113,6 +113,10 @@ class SafetensorsState(collections.abc.Mapping):
             raise ck.CheckpointError(f"{self._path}: tensor {key} is cut short ({len(data)} of {stop - start} bytes)")
         return np.frombuffer(data, dtype).reshape(e["shape"]).astype(np.float32)
 
+    def shape(self, key: str) -> tuple:
+        """The tensor's shape, from the header (nothing read)."""
+        return tuple(self._entries[key]["shape"])
+
     def __iter__(self):
         return iter(self._entries)
 
@@ -365,7 +369,37 @@ def init_from_dav2(dav2_state: Mapping[str, np.ndarray], cfg: PromptStereoConfig
     return ck.state_dict_to_params(fresh, reference_shapes(cfg))
 
 
-def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
+class DeferredParams:
+    """A checked .safetensors checkpoint whose tensors are converted when `load()` is
+    first called: `load_model` has read every tensor once (NaN/inf refused), matched
+    every key and shape against the model, and holds only the header, so a process
+    can compile its first program before the weights take their memory (the
+    compilation's peak and the weights' no longer add up). `shapes`: the param tree
+    as float32 ShapeDtypeStructs, the tree `load()` returns."""
+
+    def __init__(self, state: "SafetensorsState", cfg: PromptStereoConfig, path: Path):
+        self._state, self._reference, self.path = state, reference_shapes(cfg), Path(path)
+        self.shapes = tree.unflatten({p: jax.ShapeDtypeStruct(v.shape, np.float32)
+                                      for p, v in tree.flatten(self._reference).items()})
+        self._stamp = _file_stamp(self.path)
+
+    def load(self) -> dict:
+        """The Flax params (device arrays); CheckpointError if the file changed since
+        it was checked (another file, size or modification time)."""
+        if _file_stamp(self.path) != self._stamp:
+            raise ck.CheckpointError(f"{self.path} changed after it was loaded and checked; load it again")
+        return ck.state_dict_to_params(self._state, self._reference)
+
+
+def _file_stamp(path: Path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0, defer: bool = False
                 ) -> Tuple[dict, PromptStereoConfig, str]:
     """Any checkpoint -> ``(params, config, kind)``; the one dispatch over the file kinds.
 
@@ -374,7 +408,8 @@ def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
     checked against ``preset``) or ``"dav2"`` (a Depth Anything V2 .pth: the
     original training's initialisation, seeded by ``seed``). ``preset`` (a name or
     a config object) supplies what the shapes cannot tell and refuses another
-    variant; ``max_disp`` overrides the range.
+    variant; ``max_disp`` overrides the range. ``defer``: a PromptStereo
+    .safetensors comes back as `DeferredParams` (every check done, nothing converted).
     """
     path = Path(path)
     if path.is_dir():
@@ -393,6 +428,9 @@ def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
             cfg = infer_config(state, preset, max_disp)
         if is_dav2(state):
             params, kind = init_from_dav2(state, cfg, seed), "dav2"
+        elif defer and isinstance(state, SafetensorsState):
+            ck.check_fits(state, reference_shapes(cfg))
+            params, kind = DeferredParams(state, cfg, path), "promptstereo"
         else:
             params, kind = params_from_state_dict(state, cfg), "promptstereo"
     if max_disp is not None:

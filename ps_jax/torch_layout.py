@@ -103,39 +103,55 @@ def _shape(s) -> str:
     return str(tuple(int(d) for d in s))
 
 
-def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:
-    """torch state_dict (numpy arrays) -> Flax params, strictly against `reference`
-    (a param tree or a tree of ShapeDtypeStructs of the target config)."""
+def _shape_of(state: Mapping, key: str) -> tuple:
+    """A tensor's shape without reading it where the mapping can tell (`shape(key)`)."""
+    return tuple(state.shape(key)) if hasattr(state, "shape") else tuple(np.shape(state[key]))
+
+
+def check_fits(state: Mapping, reference: Mapping) -> None:
+    """Raise CheckpointError naming every missing, unexpected and mis-shaped key (with
+    its shape) of a torch state_dict against `reference` (a param tree or a tree of
+    ShapeDtypeStructs); only the shapes are looked at."""
     ref = tree.flatten(reference)
     ref_keys = {path_to_torch_key(p): p for p in ref}
     missing = [k for k in ref_keys if k not in state]
     unexpected = [k for k in state if k not in ref_keys]
-    out, bad = {}, []
-    for key, w in state.items():
+    bad = []
+    for key in state:
         if key not in ref_keys:
             continue
-        path = ref_keys[key]
-        arr = _to_flax(key, np.asarray(w, dtype=np.float32))
-        if tuple(arr.shape) != tuple(ref[path].shape):
-            want = _to_torch(key, np.empty(ref[path].shape, np.float32)).shape
-            bad.append(f"{key}: checkpoint {_shape(np.shape(w))}, model expects {_shape(want)}")
-            continue
-        # straight into a device array, the numpy copy dropped at once; made contiguous in
-        # numpy first: jnp.asarray of a transposed view compiles a transpose per shape
-        # (about 0.5 MB of resident executable each, 100 MB for the small preset)
-        out[path] = jax.device_put(np.ascontiguousarray(arr))
+        have = _shape_of(state, key)
+        # the layout change on a zero-stride stand-in: no tensor is read or allocated
+        if tuple(_to_flax(key, np.broadcast_to(np.float32(0), have)).shape) != tuple(ref[ref_keys[key]].shape):
+            want = _to_torch(key, np.broadcast_to(np.float32(0), ref[ref_keys[key]].shape)).shape
+            bad.append(f"{key}: checkpoint {_shape(have)}, model expects {_shape(want)}")
     if missing or unexpected or bad:
         lines = []
         if missing:
             lines.append(f"{len(missing)} missing: " + ", ".join(
-                f"{k} {_shape(_to_torch(k, np.empty(ref[ref_keys[k]].shape, np.float32)).shape)}"
+                f"{k} {_shape(_to_torch(k, np.broadcast_to(np.float32(0), ref[ref_keys[k]].shape)).shape)}"
                 for k in missing))
         if unexpected:
             lines.append(f"{len(unexpected)} unexpected: " + ", ".join(
-                f"{k} {_shape(np.shape(state[k]))}" for k in unexpected))
+                f"{k} {_shape(_shape_of(state, k))}" for k in unexpected))
         if bad:
             lines.append(f"{len(bad)} mis-shaped: " + "; ".join(bad))
         raise CheckpointError("checkpoint does not fit the model: " + " | ".join(lines))
+
+
+def state_dict_to_params(state: Mapping[str, np.ndarray], reference: Mapping) -> Dict:
+    """torch state_dict (numpy arrays) -> Flax params, strictly against `reference`
+    (a param tree or a tree of ShapeDtypeStructs of the target config): `check_fits`
+    first, so a checkpoint that does not fit is refused before any tensor is converted."""
+    check_fits(state, reference)
+    ref = tree.flatten(reference)
+    ref_keys = {path_to_torch_key(p): p for p in ref}
+    out = {}
+    for key in state:
+        # straight into a device array, the numpy copy dropped at once; made contiguous in
+        # numpy first: jnp.asarray of a transposed view compiles a transpose per shape
+        # (about 0.5 MB of resident executable each, 100 MB for the small preset)
+        out[ref_keys[key]] = jax.device_put(np.ascontiguousarray(_to_flax(key, np.asarray(state[key], np.float32))))
     return tree.unflatten(out)
 
 

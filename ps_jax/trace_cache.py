@@ -121,7 +121,8 @@ def _avals(params):
 
 def predict_program(cfg, params, left) -> Callable:
     """The inference for `api._predict`'s arguments `(params, left, right, iters
-    int32, tol float32)`: when the trace cache is on, the exported program compiled
+    int32, tol float32)` (`params` may be the tree's ShapeDtypeStructs: only its
+    shapes and dtypes are read): when the trace cache is on, the exported program compiled
     ahead of the call (loaded from the compilation cache when it holds it), else
     `api.jitted_predict`; both compiled with `xla_options.compiler_options(cfg)`, and
     where `xla_options.backbone_options(cfg)` says so, DINOv2 first as a program of its own."""

@@ -1,14 +1,19 @@
 """The public predict path: host-side padding, one executable per padded shape."""
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import TINY, require_ref
+
 import ps_jax
-from ps_jax import api
+from ps_jax import api, convert, trace_cache
 from ps_jax.model import forward
+from ps_jax.torch_layout import CheckpointError
 
 ITERS = 2
 
@@ -78,3 +83,47 @@ def test_one_compile_per_padded_shape(model):
     ref = np.asarray(old(params, u8l, u8r))[0]
     diff = np.abs(ref - d_u8)
     assert diff.max() <= 1e-4, f"max |disp - in-graph padding| {diff.max():.2e} px"
+
+
+def test_checked_weights_are_converted_after_the_first_program(tmp_path, monkeypatch):
+    """load_model checks a .safetensors and converts its tensors on first use, after
+    predict has its program (compiled from the shapes alone, so a compilation's peak
+    memory does not come on top of the weights'): the deferred shapes are the loaded
+    tree's, so one program serves both, and the disparity is the eager load's."""
+    ckpt = require_ref(TINY / "promptstereo_tiny.safetensors")
+    monkeypatch.setattr(trace_cache, "folder", lambda: tmp_path)  # the ahead-of-time path, as with the cache on
+    events = []
+    program, load = trace_cache.predict_program, convert.DeferredParams.load
+    monkeypatch.setattr(trace_cache, "predict_program", lambda *a: (events.append("program"), program(*a))[1])
+    monkeypatch.setattr(convert.DeferredParams, "load", lambda self: (events.append("load"), load(self))[1])
+    lazy = ps_jax.load_model(ckpt, compilation_cache=False)
+    assert events == []
+    shapes = lazy.param_shapes()
+    # every tensor float32: the data section's bytes, known from the header alone
+    assert lazy.param_bytes() == ckpt.stat().st_size - 8 - int.from_bytes(ckpt.read_bytes()[:8], "little")
+    left, right = _pair(64, 128)
+    d = lazy.predict(left, right, iters=ITERS)
+    assert events == ["program", "load"]
+    lazy.predict(left, right, iters=ITERS)
+    assert events == ["program", "load", "program"]  # converted once
+    loaded = jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), lazy.params)
+    assert jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), shapes) == loaded
+    eager = ps_jax.Model(convert.load_params(ckpt)[0], lazy.config)
+    before = trace_cache._exported_program.cache_info().misses
+    np.testing.assert_array_equal(eager.predict(left, right, iters=ITERS), d)
+    assert trace_cache._exported_program.cache_info().misses == before  # the same program ran
+
+
+def test_a_checkpoint_changed_after_loading_is_refused(tmp_path):
+    """Weights checked by load_model and changed on disk before their first use are
+    refused, naming the file, instead of running unchecked bytes."""
+    ckpt = tmp_path / "w.safetensors"
+    ckpt.write_bytes(require_ref(TINY / "promptstereo_tiny.safetensors").read_bytes())
+    model = ps_jax.load_model(ckpt, compilation_cache=False)
+    raw = bytearray(ckpt.read_bytes())
+    raw[-4:] = np.float32(np.nan).tobytes()  # the last tensor's last value
+    stamp = ckpt.stat().st_mtime_ns
+    ckpt.write_bytes(bytes(raw))
+    os.utime(ckpt, ns=(stamp + 10**9, stamp + 10**9))
+    with pytest.raises(CheckpointError, match=r"w\.safetensors changed after it was loaded and checked"):
+        model.params

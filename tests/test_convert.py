@@ -117,6 +117,31 @@ def test_strict_errors_name_the_tensor(tiny_dir):
         cv.params_from_state_dict(state, cfg.replace(features=48, feat_dim=(8, 16, 24, 48)))
 
 
+def test_load_model_refuses_a_misfit_before_converting_anything(tiny_dir, tmp_path, monkeypatch):
+    """load_model holds a .safetensors' tensors back until they are used, but checks
+    every key and shape at once, from the header: a renamed and a mis-shaped tensor are
+    refused by load_model itself, named with their shapes, before any conversion."""
+    from safetensors.numpy import save_file
+
+    import ps_jax
+
+    state = dict(cv.read_state_dict(tiny_dir / "promptstereo_tiny.safetensors"))
+    state["desc.1.weigth"] = state.pop("desc.1.weight")
+    state["conf.1.bias"] = np.zeros((3,), np.float32)
+    bad = tmp_path / "misfit.safetensors"
+    save_file(state, str(bad), metadata={"format": "pt"})
+    def convert(*a):
+        raise AssertionError("a tensor was converted")
+
+    monkeypatch.setattr(ck, "state_dict_to_params", convert)
+    with pytest.raises(ck.CheckpointError) as e:
+        ps_jax.load_model(bad, compilation_cache=False)
+    msg = str(e.value)
+    assert re.search(r"1 missing: desc\.1\.weight \(8, 16, 1, 1\)", msg), msg
+    assert re.search(r"1 unexpected: desc\.1\.weigth \(8, 16, 1, 1\)", msg), msg
+    assert re.search(r"conf\.1\.bias: checkpoint \(3,\), model expects \(1,\)", msg), msg
+
+
 @pytest.mark.slow  # compiles the model's init
 def test_dav2_initialisation_bit_exact(tiny_dir):
     """The 343 tensors upstream copies from the DAv2 checkpoint equal the safetensors."""
