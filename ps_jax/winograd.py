@@ -16,9 +16,8 @@ Measured on a 2-core Zen 3 (float32, best of 7, README "Speed"): 64x128 pixels,
 channels and fewer, or 16x32 pixels and fewer, are faster as XLA's convolution: `plan`
 takes the blocked form only for the shapes where it was measured ahead. The layers ask
 for it with `layers.Conv(winograd=True)`: the recurrent unit's, which run once per
-iteration (ViT-L's iterations 0.61x their time), and in the fixed part the DPT heads'
-and the feature transfer's (ViT-L 256x512: the stereo head 1.10 -> 0.77 s, the mono
-head 0.55 -> 0.39-0.45 s; XLA's temporaries 170 -> 207 MB).
+iteration (ViT-L's iterations 0.61x their time); in the once-per-pair fixed part it
+saved nothing and cost memory.
 """
 from __future__ import annotations
 

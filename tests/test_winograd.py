@@ -141,15 +141,12 @@ def test_an_artefact_for_a_gpu_keeps_xlas_convolution():
         assert "stablehlo.dot_general" in cpu and "stablehlo.convolution" not in cpu
 
 
-def test_the_layers_that_ask_for_it(monkeypatch):
-    """Traced at ViT-L's widths (shapes only): the initial stage asks for it in the
-    mono head's 19 and the stereo head's 18 3x3 convolutions (4 layer_rn, 14 in the
-    refinenets' residual units, the mono head's output_conv1), the feature transfer's 4
-    and the stem's 5 stride-1 ones, never in desc / cnet / hnet / conf (where it cost
-    memory) or the hourglass; at 256x512, 23 of those 46 are shapes it takes. The whole
-    forward adds the unit's 3x3 convolutions: per step 4 gates, 16 in the PRU's residual
-    units and prompt blocks, 5 in the cue encoders, the disparity head's first, and once
-    per pair the structure context's and the mask's."""
+def test_only_the_recurrent_units_convolutions_ask_for_it(monkeypatch):
+    """Traced at ViT-L's widths (shapes only): the initial stage (DPT heads, features,
+    contexts: once per pair, where Winograd saved no time and cost memory) asks for it
+    nowhere; the whole forward asks for the unit's 3x3 convolutions: per step 4 gates,
+    16 in the PRU's residual units and prompt blocks, 5 in the cue encoders, the
+    disparity head's first, and once per pair the structure context's and the mask's."""
     from ps_jax import trace_cache
     from ps_jax.config import get_config
     from ps_jax.model import InitialStage, forward, split_params
@@ -158,7 +155,7 @@ def test_the_layers_that_ask_for_it(monkeypatch):
     real = winograd.plan
 
     def spy(shape, kernel_shape, dtype, avx512=None):
-        seen.append((tuple(shape), tuple(kernel_shape)))
+        seen.append(tuple(shape))
         return real(shape, kernel_shape, dtype, avx512=False)
 
     cfg = get_config("vitl")
@@ -167,10 +164,7 @@ def test_the_layers_that_ask_for_it(monkeypatch):
     monkeypatch.setattr(winograd, "plan", spy)
     jax.eval_shape(lambda p, l, r: InitialStage(cfg).apply({"params": split_params(p)[0]}, l, r)["disp0"],
                    shapes, x, x)
-    assert len(seen) == 19 + 18 + 4 + 5, len(seen)
-    assert sum(real(s, k, np.float32, avx512=False) is not None for s, k in seen) == 23
-    seen.clear()
+    assert seen == []
     jax.eval_shape(lambda p, l, r: forward(p, cfg, l, r, 2)["disp"], shapes, x, x)
-    unit = seen[46:]
-    assert len(seen) == 46 + 4 + 16 + 5 + 1 + 2, len(seen)  # the scan's body is traced once
-    assert sum(real(s, k, np.float32, avx512=False) is not None for s, k in unit) >= 20
+    assert len(seen) == 4 + 16 + 5 + 1 + 2, len(seen)  # the scan's body is traced once
+    assert sum(real(s, (3, 3, s[-1], 256), np.float32, avx512=False) is not None for s in seen) >= 20
