@@ -274,6 +274,10 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     in the pixels of the pair it sees (the input times input_scale).
     input_scale: resize the pair by this factor before the network (`Model.input_scale`;
     default 1 for a checkpoint given by path).
+    A .safetensors is checked at once (every tensor for NaN/inf, every key and shape
+    against the model) and its tensors are converted into the model's arrays on first
+    use, after `predict` has its first program, so that compiling and the weights do not
+    take their memory at the same time; a file changed on disk in between is refused.
     compilation_cache: jax's persistent compilation cache in the user cache folder
     (see `ps_jax.compile_cache`); None follows `PS_JAX_COMPILATION_CACHE` (default
     on), False leaves jax's configuration alone. A folder the user set wins.
