@@ -130,6 +130,7 @@ def test_load_model_refuses_a_misfit_before_converting_anything(tiny_dir, tmp_pa
     state["conf.1.bias"] = np.zeros((3,), np.float32)
     bad = tmp_path / "misfit.safetensors"
     save_file(state, str(bad), metadata={"format": "pt"})
+
     def convert(*a):
         raise AssertionError("a tensor was converted")
 
