@@ -379,6 +379,7 @@ class DeferredParams:
 
     def __init__(self, state: "SafetensorsState", cfg: PromptStereoConfig, path: Path):
         self._state, self._reference, self.path = state, reference_shapes(cfg), Path(path)
+        ck.check_fits(state, self._reference)  # a misfit is refused here, from the header
         self.shapes = tree.unflatten({p: jax.ShapeDtypeStruct(v.shape, np.float32)
                                       for p, v in tree.flatten(self._reference).items()})
         self._stamp = _file_stamp(self.path)
@@ -429,7 +430,6 @@ def load_params(path, preset=None, max_disp: Optional[int] = None, seed: int = 0
         if is_dav2(state):
             params, kind = init_from_dav2(state, cfg, seed), "dav2"
         elif defer and isinstance(state, SafetensorsState):
-            ck.check_fits(state, reference_shapes(cfg))
             params, kind = DeferredParams(state, cfg, path), "promptstereo"
         else:
             params, kind = params_from_state_dict(state, cfg), "promptstereo"
