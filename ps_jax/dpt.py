@@ -20,14 +20,13 @@ class FeatureFusionBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x0, x1=None):
-        # wide 3x3 convolutions take Winograd's form where `winograd.plan` measured it ahead
-        rcu1 = ResidualConvUnit(winograd=True, name="resConfUnit1")
+        rcu1 = ResidualConvUnit(name="resConfUnit1")
         out = x0
         if x1 is not None:
             out = out + rcu1(x1)
         elif self.is_initializing():
             rcu1(x0)  # unused by refinenet4, but part of every checkpoint
-        out = ResidualConvUnit(winograd=True, name="resConfUnit2")(out)
+        out = ResidualConvUnit(name="resConfUnit2")(out)
         return Conv(out.shape[-1], 1, name="out_conv")(out)
 
 
@@ -37,14 +36,14 @@ class Scratch(nn.Module):
     @nn.compact
     def __call__(self, layers, mono: bool):
         f = self.features
-        rn = [Conv(f, 3, padding=1, use_bias=False, winograd=True, name=f"layer{i + 1}_rn")(x)
+        rn = [Conv(f, 3, padding=1, use_bias=False, name=f"layer{i + 1}_rn")(x)
               for i, x in enumerate(layers)]
         paths = [None] * 4
         paths[3] = FeatureFusionBlock(name="refinenet4")(rn[3])
         for i in (2, 1, 0):
             up = ops.resize_bilinear_ac(paths[i + 1], *rn[i].shape[1:3])
             paths[i] = FeatureFusionBlock(name=f"refinenet{i + 1}")(up, rn[i])
-        oc1 = Conv(f // 2, 3, padding=1, winograd=True, name="output_conv1")
+        oc1 = Conv(f // 2, 3, padding=1, name="output_conv1")
         oc2a = Conv(32, 3, padding=1, name="output_conv2_0")
         oc2b = Conv(1, 1, name="output_conv2_2")
         if mono or self.is_initializing():

@@ -26,8 +26,7 @@ class FeatTransfer(nn.Module):
     def __call__(self, paths):
         d = self.feat_dim
         p1, p2, p3, p4 = paths
-        # wide 3x3 convolutions take Winograd's form where `winograd.plan` measured it ahead
-        f32 = _in_relu(Conv(d[3], 3, padding=1, use_bias=False, winograd=True, name="conv32x_0")(p4))
+        f32 = _in_relu(Conv(d[3], 3, padding=1, use_bias=False, name="conv32x_0")(p4))
         outs = [f32]
         prev = f32
         for p, k, up_name, res_name, conv_name in (
@@ -36,7 +35,7 @@ class FeatTransfer(nn.Module):
             (p1, 0, "conv_up_8x", "res_4x", "conv4x_0"),
         ):
             up = ConvTranspose(d[k], 3, 2, 1, output_padding=1, name=up_name)(prev)
-            x = Conv(d[k], 3, padding=1, use_bias=False, winograd=True, name=conv_name)(jnp.concatenate([p, up], -1))
+            x = Conv(d[k], 3, padding=1, use_bias=False, name=conv_name)(jnp.concatenate([p, up], -1))
             prev = _in_relu(x) + Conv(d[k], 1, name=res_name)(p)
             outs.append(prev)
         return outs[::-1]
@@ -49,16 +48,15 @@ def stem(x, stem_dim: Sequence[int]):
     outs = []
     for k, c in enumerate(stem_dim):
         x = BasicConv(c, 3, 2, 1, act="leaky", name=f"stem_{k}_0")(x)
-        x = BasicConv(c, 3, 1, 1, act="relu", winograd=True, name=f"stem_{k}_1")(x)
+        x = BasicConv(c, 3, 1, 1, act="relu", name=f"stem_{k}_1")(x)
         outs.append(x)
     return outs
 
 
 def conv_head(x, features: int, prefix: str):
     """BasicConv 3x3 (same width, IN + leaky) -> 1x1 conv with bias: desc, cnet[i],
-    hnet[i] and conf (parent's `<prefix>_0`, `<prefix>_1`); the 3x3 in Winograd's form
-    where planned (ViT-L's hnet / conf: 512 channels at 1/4)."""
-    x = BasicConv(x.shape[-1], 3, 1, 1, winograd=True, name=f"{prefix}_0")(x)
+    hnet[i] and conf (parent's `<prefix>_0`, `<prefix>_1`)."""
+    x = BasicConv(x.shape[-1], 3, 1, 1, name=f"{prefix}_0")(x)
     return Conv(features, 1, name=f"{prefix}_1")(x)
 
 

@@ -33,8 +33,8 @@ class Conv(nn.Module):
     use_bias: bool = True
     ndim: int = 2
     zero_init: bool = False  # kernel and bias start at 0 (a residual branch that starts closed)
-    # Winograd's form where `ps_jax.winograd.plan` takes the shape (a wide 3x3 stride-1
-    # convolution on an x86 CPU without AVX-512)
+    # Winograd's form where `ps_jax.winograd.plan` takes the shape: set in the recurrent
+    # unit, run 32 times per pair; elsewhere it saved no time and cost memory
     winograd: bool = False
 
     @nn.compact

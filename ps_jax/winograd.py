@@ -7,19 +7,17 @@ transformed positions. The transforms are additions only (kernel: halves), so th
 result differs from the direct convolution by float32 rounding (about 1e-5 of the
 output's scale, closer to float64 than XLA's own). XLA:CPU runs the transforms as
 memory-bound passes, so the image is cut into blocks of 16 x 32..64 output pixels, each
-gathered from the input, transformed, multiplied, transformed back and written into the
-output's layout by one step of a loop, while its data is still in cache (no padded or
-blocked copy of the whole input, no reordering of the output).
+transformed, multiplied and transformed back by one step of a loop, while its data is
+still in cache.
 
-Measured on a 2-core Zen 3 (float32, median of alternated runs, README "Speed"): 64x128
-pixels, 256 -> 256 channels 43-48 ms against XLA's 78-79 ms; 768 -> 256 120-135 against
-186-198; 96x192, 256 -> 256 81-83 against 136-138; 512 -> 512 at 64x128 192-217
-against 263-287; but 64 channels and fewer, or 16x32 pixels and fewer, are faster as
-XLA's convolution: `plan` takes the blocked form only for the shapes where it was
-measured ahead. The layers ask for it with `layers.Conv(winograd=True)`: the recurrent
-unit's, which run once per iteration, and the fixed part's 3x3 stride-1 ones (DPT heads,
-feature transfer, stem, context heads: ViT-L 256x512 initial stage 9.90 -> 8.63 s, XLA's
-temporaries 170 -> 159 MB, since each kernel transform is made when its input exists).
+Measured on a 2-core Zen 3 (float32, best of 7, README "Speed"): 64x128 pixels,
+256 -> 256 channels 35-39 ms against XLA's 55-57 ms; 768 -> 256 136 against 171;
+96x192, 256 -> 256 102 against 133; 128 channels at 64x128 12 against 14; but 64
+channels and fewer, or 16x32 pixels and fewer, are faster as XLA's convolution: `plan`
+takes the blocked form only for the shapes where it was measured ahead. The layers ask
+for it with `layers.Conv(winograd=True)`: the recurrent unit's, which run once per
+iteration (ViT-L's iterations 0.61x their time); in the once-per-pair fixed part it
+saved nothing and cost memory.
 """
 from __future__ import annotations
 
@@ -94,17 +92,19 @@ def _block(xp, u, bh: int, bw: int):
     return y.reshape(n, bh, bw, -1)
 
 
-def _block_input(x, i, j, bh: int, bw: int):
-    """x `[B,H,W,C]` -> block (i, j)'s input `[B,bh+2,bw+2,C]` with the convolution's
-    zero border (and zeros past the image): rows and columns gathered by index, so
-    that neither a padded copy of the whole input nor a stack of every block is made
-    and the gather fuses into the block's input transform."""
+def _blocks(x, bh: int, bw: int):
+    """x `[B,H,W,C]` -> `[nh*nw, B, bh+2, bw+2, C]`: each block's input with the
+    convolution's zero border (and zeros past the image), sliced and padded per block
+    so that no padded copy of the whole input is made."""
     _, h, w, _ = x.shape
-    rows = i * bh - 1 + jnp.arange(bh + 2)
-    cols = j * bw - 1 + jnp.arange(bw + 2)
-    part = jnp.take(jnp.take(x, jnp.clip(rows, 0, h - 1), axis=1), jnp.clip(cols, 0, w - 1), axis=2)
-    inside = ((rows >= 0) & (rows < h))[:, None] & ((cols >= 0) & (cols < w))[None, :]
-    return jnp.where(inside[None, :, :, None], part, jnp.zeros((), x.dtype))
+    out = []
+    for i in range(-(-h // bh)):
+        for j in range(-(-w // bw)):
+            r0, r1, c0, c1 = i * bh - 1, (i + 1) * bh + 1, j * bw - 1, (j + 1) * bw + 1
+            part = x[:, max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)]
+            out.append(jnp.pad(part, ((0, 0), (max(-r0, 0), max(r1 - h, 0)),
+                                      (max(-c0, 0), max(c1 - w, 0)), (0, 0))))
+    return jnp.stack(out, 0)
 
 
 def conv3x3(x, kernel, block: Tuple[int, int]):
@@ -117,21 +117,15 @@ def conv3x3(x, kernel, block: Tuple[int, int]):
     b, h, w, _ = x.shape
     bh, bw = block
     nh, nw = -(-h // bh), -(-w // bw)
-    # a zero computed from this input (0 also for a non-finite one): the transformed
-    # kernel and the output buffer depend on it, so XLA makes them when the input
-    # exists. XLA:CPU drops the barrier before scheduling, and otherwise computes every
-    # kernel transform of the program at its start (4-16 MB each, ViT-L's held together);
-    # a constant output buffer would likewise be shared and copied early
-    x00 = x[0, 0, 0, 0]
-    zero = jnp.where(jnp.isfinite(x00), x00, jnp.zeros((), x.dtype)) * 0
-    u = kernel_transform(kernel.astype(x.dtype) + zero)
-    out = jnp.broadcast_to(zero, (b, nh * bh, nw * bw, kernel.shape[-1]))
-
-    def step(k, out):
-        # one block's data stays in cache through its transforms and products and is
-        # written in place into the output's layout; every element of `out` is written
-        i, j = k // nw, k % nw
-        y = _block(_block_input(x, i, j, bh, bw), u, bh, bw)
-        return lax.dynamic_update_slice(out, y, (0, i * bh, j * bw, 0))
-
-    return lax.fori_loop(0, nh * nw, step, out)[:, :h, :w]
+    blocks = _blocks(x, bh, bw)
+    u = kernel_transform(kernel.astype(x.dtype))
+    # the output blocks' buffer, zeros made from this input: a constant one would be
+    # shared by every such convolution and copied early, all copies alive together
+    zero = jnp.zeros((), x.dtype) * x[0, 0, 0, 0]
+    out = jnp.broadcast_to(zero, (nh * nw, b, bh, bw, kernel.shape[-1]))
+    # one block's data stays in cache through its transforms and products; every
+    # element of `out` is overwritten
+    out = lax.fori_loop(0, nh * nw, lambda i, o: lax.dynamic_update_index_in_dim(
+        o, _block(blocks[i], u, bh, bw), i, 0), out)
+    out = out.reshape(nh, nw, b, bh, bw, -1).transpose(2, 0, 3, 1, 4, 5)
+    return out.reshape(b, nh * bh, nw * bw, -1)[:, :h, :w]

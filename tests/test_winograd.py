@@ -86,31 +86,6 @@ def test_in_a_loop_each_kernel_is_transformed_where_it_is_used():
     assert in_loop <= one + 2 * transformed + 2 * activation, (one, in_loop)
 
 
-def test_a_kernel_is_transformed_when_its_input_exists():
-    """Six convolutions in a row, their kernels the program's arguments: XLA:CPU drops
-    the optimization barrier before scheduling, and would otherwise make all six
-    transformed kernels at the program's start and hold them (measured: 36.0 MiB of
-    temporaries against 16.0 MiB; one convolution 12.0 MiB)."""
-    eigen = {"xla_cpu_experimental_ynn_fusion_type": ""}
-    x = jax.ShapeDtypeStruct((1, 32, 64, 256), jnp.float32)
-    k = jax.ShapeDtypeStruct((3, 3, 256, 256), jnp.float32)
-    block = winograd.plan(x.shape, k.shape, jnp.float32, avx512=False)
-
-    def chain(y, *ks):
-        for kk in ks:
-            y = jax.nn.relu(winograd.conv3x3(y, kk, block))
-        return y
-
-    def temps(fn, *args):
-        return jax.jit(fn).lower(*args).compile(eigen).memory_analysis().temp_size_in_bytes
-
-    one = temps(lambda y, k1: winograd.conv3x3(y, k1, block), x, k)
-    six = temps(chain, x, *([k] * 6))
-    transformed, activation = 16 * 256 * 256 * 4, 32 * 64 * 256 * 4
-    # one transformed kernel at a time: beyond one call, the chain's activations only
-    assert six <= one + transformed // 2 + 2 * activation, (one, six)
-
-
 def test_plan_takes_only_the_shapes_measured_ahead():
     f32 = np.float32
     assert winograd.plan((1, 64, 128, 256), (3, 3, 256, 256), f32, False) == (16, 64)
@@ -166,15 +141,12 @@ def test_an_artefact_for_a_gpu_keeps_xlas_convolution():
         assert "stablehlo.dot_general" in cpu and "stablehlo.convolution" not in cpu
 
 
-def test_the_layers_that_ask_for_it(monkeypatch):
-    """Traced at ViT-L's widths (shapes only): the initial stage asks for it in the
-    mono head's 19 and the stereo head's 18 3x3 convolutions (4 layer_rn, 14 in the
-    refinenets' residual units, the mono head's output_conv1), the feature transfer's 4,
-    the stem's 5 stride-1 ones and the 10 context heads' (desc, cnet and hnet at four
-    levels, conf), never in the hourglass; at 256x512, 29 of those 56 are shapes it
-    takes. The whole forward adds the unit's 3x3 convolutions: per step 4 gates, 16 in
-    the PRU's residual units and prompt blocks, 5 in the cue encoders, the disparity
-    head's first, and once per pair the structure context's and the mask's."""
+def test_only_the_recurrent_units_convolutions_ask_for_it(monkeypatch):
+    """Traced at ViT-L's widths (shapes only): the initial stage (DPT heads, features,
+    contexts: once per pair, where Winograd saved no time and cost memory) asks for it
+    nowhere; the whole forward asks for the unit's 3x3 convolutions: per step 4 gates,
+    16 in the PRU's residual units and prompt blocks, 5 in the cue encoders, the
+    disparity head's first, and once per pair the structure context's and the mask's."""
     from ps_jax import trace_cache
     from ps_jax.config import get_config
     from ps_jax.model import InitialStage, forward, split_params
@@ -183,7 +155,7 @@ def test_the_layers_that_ask_for_it(monkeypatch):
     real = winograd.plan
 
     def spy(shape, kernel_shape, dtype, avx512=None):
-        seen.append((tuple(shape), tuple(kernel_shape)))
+        seen.append(tuple(shape))
         return real(shape, kernel_shape, dtype, avx512=False)
 
     cfg = get_config("vitl")
@@ -192,11 +164,7 @@ def test_the_layers_that_ask_for_it(monkeypatch):
     monkeypatch.setattr(winograd, "plan", spy)
     jax.eval_shape(lambda p, l, r: InitialStage(cfg).apply({"params": split_params(p)[0]}, l, r)["disp0"],
                    shapes, x, x)
-    stage = 19 + 18 + 4 + 5 + 10
-    assert len(seen) == stage, len(seen)
-    assert sum(real(s, k, np.float32, avx512=False) is not None for s, k in seen) == 29
-    seen.clear()
+    assert seen == []
     jax.eval_shape(lambda p, l, r: forward(p, cfg, l, r, 2)["disp"], shapes, x, x)
-    unit = seen[stage:]
-    assert len(seen) == stage + 4 + 16 + 5 + 1 + 2, len(seen)  # the scan's body is traced once
-    assert sum(real(s, k, np.float32, avx512=False) is not None for s, k in unit) >= 20
+    assert len(seen) == 4 + 16 + 5 + 1 + 2, len(seen)  # the scan's body is traced once
+    assert sum(real(s, (3, 3, s[-1], 256), np.float32, avx512=False) is not None for s in seen) >= 20
