@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from . import ops
 from .layers import Conv
-from .prompts import motion_cue, structure_cue
+from .prompts import motion_cue, structure_context, structure_cue
 from .recurrent import RecurrentUnit, UnitInputs
 
 LEVELS = 3
@@ -49,7 +49,7 @@ class ConvGRUUnit(RecurrentUnit):
     def context(self, inputs: UnitInputs):
         czrq = [tuple(jnp.split(conv(jax.nn.relu(c)), 3, axis=-1))
                 for conv, c in zip(self.context_zqr, inputs.ctx_left[:LEVELS])]
-        s = self.structure_encoder.context(inputs.mono_ctx) if self.structure_prompt else None
+        s = structure_context(self.structure_encoder, inputs.mono_ctx) if self.structure_prompt else None
         return {"czrq": czrq, "structure": s, "norm_depth": inputs.norm_depth}
 
     def initial_state(self, inputs: UnitInputs):

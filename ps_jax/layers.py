@@ -8,7 +8,7 @@ linear `[in, out]`. Computation follows the dtype of the input.
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 import flax.linen as nn
 import jax
@@ -36,20 +36,32 @@ class Conv(nn.Module):
     # Winograd's form where `ps_jax.winograd.plan` takes the shape: set in the recurrent
     # unit, run 32 times per pair; elsewhere it saved no time and cost memory
     winograd: bool = False
+    # the kernel's input channels when a call may pass only some of them (`channels`)
+    in_features: Optional[int] = None
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, channels: Optional[Tuple[int, int]] = None, bias: bool = True):
+        """`channels=(start, stop)`: x holds only those input channels and meets only
+        their slice of the kernel (a convolution is a sum over input channels, so a
+        concatenated input's convolution is the sum of its parts'); `bias=False` leaves
+        the bias out of this part."""
         k = _tuple(self.kernel_size, self.ndim)
-        cin = x.shape[-1]
+        cin = self.in_features or x.shape[-1]
         fan_in = cin * math.prod(k)
         init = initializers.zeros if self.zero_init else torch_uniform(fan_in)
         kernel = initializers.param(self, "kernel", init, k + (cin, self.features))
+        if channels is not None:
+            kernel = kernel[..., channels[0]:channels[1], :]
+        if kernel.shape[-2] != x.shape[-1]:
+            raise ValueError(f"{self.name}: input of {x.shape[-1]} channels for a kernel slice of {kernel.shape[-2]}")
         if self.ndim == 3:
             y = ops.conv3d(x, kernel, self.stride, self.padding)
         else:
             y = ops.conv2d(x, kernel, self.stride, self.padding, winograd=self.winograd)
         if self.use_bias:
-            y = y + initializers.param(self, "bias", init, (self.features,)).astype(y.dtype)
+            b = initializers.param(self, "bias", init, (self.features,))
+            if bias:
+                y = y + b.astype(y.dtype)
         return y
 
 
@@ -105,13 +117,18 @@ class BasicConv(nn.Module):
         else:
             x = Conv(self.features, self.kernel_size, self.stride, self.padding,
                      use_bias=False, ndim=self.ndim, winograd=self.winograd, name="conv")(x)
-        if self.norm:
-            x = ops.instance_norm(x)
-        if self.act == "leaky":
-            x = ops.leaky_relu(x)
-        elif self.act == "relu":
-            x = jax.nn.relu(x)
-        return x
+        return norm_act(x, self.norm, self.act)
+
+
+def norm_act(x, norm: bool = True, act: Optional[str] = "leaky"):
+    """What `BasicConv` applies after its convolution: InstanceNorm, then the activation."""
+    if norm:
+        x = ops.instance_norm(x)
+    if act == "leaky":
+        x = ops.leaky_relu(x)
+    elif act == "relu":
+        x = jax.nn.relu(x)
+    return x
 
 
 class Linear(nn.Module):

@@ -188,3 +188,55 @@ def test_variant_trains(name):
         losses.append(float(m["loss"]))
     assert np.all(np.isfinite(losses)), losses
     assert losses[-1] < 0.8 * losses[0], losses
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny-pru-motion"])
+def test_level0_gate_and_prompt_convolutions_read_each_cue_once(name):
+    """The PRU's level 0 computes its gate's convolution over cat(x0, cues) as one product
+    per input, a cue's shared with its prompt block's: the same gate and prompt
+    convolutions as the layers applied as named (float32 rounding)."""
+    from ps_jax.layers import norm_act
+    from ps_jax.pru import PRUUnit
+
+    cfg = _micro(name)
+    unit = PRUUnit(cfg.features, cfg.mask_channels, structure_prompt=cfg.structure_prompt,
+                   motion_prompt=cfg.motion_prompt)
+    V = {"params": _params(name)["update_block"]}
+    rng = np.random.default_rng(3)
+    f, shape = cfg.features, (2, 16, 24, cfg.features)
+    x0 = rng.standard_normal(shape).astype(np.float32)
+    cues = {"Motion": rng.standard_normal(shape).astype(np.float32)}
+    if cfg.structure_prompt:
+        cues["Structure"] = rng.standard_normal(shape).astype(np.float32)
+    z, convs = unit.apply(V, x0, cues, method="_level0_convs")
+    ref = unit.apply(V, 0, np.concatenate([x0] + [cues[k] for k in ("Structure", "Motion") if k in cues], -1),
+                     method="_gate")
+    np.testing.assert_allclose(z, ref, rtol=0, atol=2e-6)
+    prompts = unit.apply(V, method=lambda m: m.stereo_pru[0].prompts)
+    assert sorted(convs) == sorted(prompts) and len(prompts) == (2 if cfg.structure_prompt else 1)
+    for p in prompts:
+        blk = V["params"]["stereo_pru_0"][f"resConfUnit{p}_0"]["conv"]["kernel"]
+        direct = jax.lax.conv_general_dilated(cues[p], np.asarray(blk), (1, 1), ((1, 1), (1, 1)),
+                                              dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        np.testing.assert_allclose(norm_act(convs[p]), norm_act(direct), rtol=0, atol=2e-5)
+        assert float(np.abs(direct).max()) > 0.1  # a real convolution, not zeros
+
+
+def test_structure_context_takes_its_half_of_the_fusing_convolution_once():
+    """The prompt encoder's fusing 3x3 convolution over cat(context, disparity branch),
+    with the context's part applied once (`fuse_context`) and the rest per call, gives
+    the concatenated form's output (float32 rounding)."""
+    from ps_jax.prompts import PromptEncoder
+
+    enc = PromptEncoder(16, 31)
+    rng = np.random.default_rng(5)
+    c_in = rng.standard_normal((2, 12, 20, 32)).astype(np.float32)
+    d = rng.uniform(0, 3, (2, 12, 20)).astype(np.float32)
+    V = enc.init(jax.random.PRNGKey(1), np.zeros((2, 12, 20, 16), np.float32), d)
+    V = {"params": dict(V["params"], **enc.init(jax.random.PRNGKey(2), c_in, method="context")["params"])}
+    c = enc.apply(V, c_in, method="context")
+    whole = enc.apply(V, c, d)
+    split = enc.apply(V, enc.apply(V, c, method="fuse_context"), d, fused=True)
+    np.testing.assert_allclose(split, whole, rtol=0, atol=2e-6)
+    assert float(np.abs(whole).max()) > 0.1 and float((whole > 0).mean()) > 0.2
+    assert V["params"]["conv"]["kernel"].shape == (3, 3, 32, 31)  # one kernel, as the checkpoints hold it

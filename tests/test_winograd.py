@@ -144,9 +144,11 @@ def test_an_artefact_for_a_gpu_keeps_xlas_convolution():
 def test_only_the_recurrent_units_convolutions_ask_for_it(monkeypatch):
     """Traced at ViT-L's widths (shapes only): the initial stage (DPT heads, features,
     contexts: once per pair, where Winograd saved no time and cost memory) asks for it
-    nowhere; the whole forward asks for the unit's 3x3 convolutions: per step 4 gates,
-    16 in the PRU's residual units and prompt blocks, 5 in the cue encoders, the
-    disparity head's first, and once per pair the structure context's and the mask's."""
+    nowhere; the whole forward asks for the unit's 3x3 convolutions: per step the gates
+    of levels 1-3 and level 0's in three parts (one per input; the cues' parts shared with
+    the prompt blocks), 14 in the PRU's residual units, 5 in the cue encoders, the
+    disparity head's first, and once per pair the structure context's two (its branch
+    and its part of the fusing convolution) and the mask's."""
     from ps_jax import trace_cache
     from ps_jax.config import get_config
     from ps_jax.model import InitialStage, forward, split_params
@@ -166,5 +168,5 @@ def test_only_the_recurrent_units_convolutions_ask_for_it(monkeypatch):
                    shapes, x, x)
     assert seen == []
     jax.eval_shape(lambda p, l, r: forward(p, cfg, l, r, 2)["disp"], shapes, x, x)
-    assert len(seen) == 4 + 16 + 5 + 1 + 2, len(seen)  # the scan's body is traced once
+    assert len(seen) == 3 + 3 + 14 + 5 + 1 + 3, len(seen)  # the scan's body is traced once
     assert sum(real(s, (3, 3, s[-1], 256), np.float32, avx512=False) is not None for s in seen) >= 20
