@@ -79,20 +79,23 @@ def flop_accounting(params, cfg: PromptStereoConfig, h: int, w: int, batch: int 
     """GFLOP of the fixed part (everything but the iterations) and of one iteration
     at a padded size, from XLA's cost analysis of the lowered programs (no compile).
 
-    XLA counts a while-loop body once whatever its trip count, so the fixed part is
-    the program with 0 iterations and one iteration is the 1-iteration program minus it.
+    XLA counts a while-loop body once whatever its trip count, so both programs are the
+    iterations unrolled: one iteration is the 2-iteration program minus the 1-iteration
+    one, and the fixed part the rest of the latter (the recurrent unit's once-per-pair
+    context included, which a 0-iteration program would drop as unused).
     Counted with XLA's direct convolutions: the model's FLOPs, of which Winograd's
     products (`ps_jax.winograd`) compute a 3x3 convolution's share in 16/36 of them.
     """
     x = jax.ShapeDtypeStruct((batch, h, w, 3), jnp.float32)
+    ucfg = cfg.replace(unroll=True)
 
     def gflop(iters):
-        fn = jax.jit(lambda p, l, r: forward(p, cfg, l, r, iters)["disp"])
+        fn = jax.jit(lambda p, l, r: forward(p, ucfg, l, r, iters)["disp"])
         with _convolutions("xla"):  # the model's FLOPs: Winograd's blocks are a loop XLA counts once
             return _flops(fn.lower(params, x, x).cost_analysis()) / 1e9
 
-    fixed = gflop(0)
-    return dict(fixed_gflop=fixed, per_iter_gflop=gflop(1) - fixed)
+    one, two = gflop(1), gflop(2)
+    return dict(fixed_gflop=one - (two - one), per_iter_gflop=two - one)
 
 
 def matmul_peak(dtype: str = "float32", n: int = 2048, runs: int = 5) -> float:
