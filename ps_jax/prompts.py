@@ -48,6 +48,9 @@ class PromptEncoder(nn.Module):
         -> `[B,h,w,out]`."""
         e = self._disparity_branch(d, c.dtype)
         if fused:
+            if c.shape[-1] != self.out:
+                raise ValueError(f"fused=True takes `fuse_context`'s output ({self.out} channels), "
+                                 f"got {c.shape[-1]} (`context`'s output has {self.hidden})")
             return jax.nn.relu(c + self.conv(e, channels=(self.hidden, 2 * self.hidden), bias=False))
         return jax.nn.relu(self.conv(jnp.concatenate([c, e], -1)))
 

@@ -240,3 +240,5 @@ def test_structure_context_takes_its_half_of_the_fusing_convolution_once():
     np.testing.assert_allclose(split, whole, rtol=0, atol=2e-6)
     assert float(np.abs(whole).max()) > 0.1 and float((whole > 0).mean()) > 0.2
     assert V["params"]["conv"]["kernel"].shape == (3, 3, 32, 31)  # one kernel, as the checkpoints hold it
+    with pytest.raises(ValueError, match="fuse_context"):
+        enc.apply(V, c, d, fused=True)  # the context branch's output, not its fused part
