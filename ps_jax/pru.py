@@ -13,6 +13,10 @@ from .prompts import motion_cue, structure_context, structure_cue
 from .recurrent import RecurrentUnit, UnitInputs
 
 
+# level 0's gate reads cat(net0, *these cues present), in this order
+GATE_CUES = ("Structure", "Motion")
+
+
 class PRU(nn.Module):
     """One level: out = x0 (+ RCU1(x1)); RCU2; level 0 adds the prompt residuals;
     out_conv 1x1. `prompt_block`: "separate" (one BasicConv3x3 -> conv1x1 branch per
@@ -88,7 +92,7 @@ class PRUUnit(RecurrentUnit):
         pru = self.stereo_pru[0].variables["params"]
         pre = ops.conv2d(x0, gate_k[:, :, :f], 1, 1, winograd=True)
         convs, start = {}, f
-        for name in (k for k in ("Structure", "Motion") if k in cues):
+        for name in (k for k in GATE_CUES if k in cues):
             c = cues[name].shape[-1]
             k = gate_k[:, :, start:start + c]
             start += c
@@ -116,7 +120,7 @@ class PRUUnit(RecurrentUnit):
             if i == 0 and fused:
                 z, cue_convs = self._level0_convs(old[0], cues)
             elif i == 0:
-                z = self._gate(0, jnp.concatenate([old[0]] + [cues[k] for k in ("Structure", "Motion") if k in cues], -1))
+                z = self._gate(0, jnp.concatenate([old[0]] + [cues[k] for k in GATE_CUES if k in cues], -1))
             else:
                 z = self._gate(i, jnp.concatenate([old[i], ops.avg_pool_3s2p1(old[i - 1])], -1))
             x1 = ops.resize_bilinear_ac(new[i + 1], *old[i].shape[1:3]) if i < 3 else None
