@@ -1,8 +1,10 @@
-"""The original training loss and metrics (util/loss.py::sequence_loss), a
-scale-and-shift-invariant loss for the mono head's relative depth, and a
-self-supervised photometric loss for test-time adaptation."""
+"""The original training loss and metrics (util/loss.py::sequence_loss), with an
+optional weight on the pixels near disparity jumps, a scale-and-shift-invariant loss
+for the mono head's relative depth, and a self-supervised photometric loss for
+test-time adaptation."""
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from . import ops
@@ -19,19 +21,45 @@ def smooth_l1(x, beta: float = 1.0):
     return jnp.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta)
 
 
-def sequence_loss(init_disp_up, preds, gt, valid, max_disp=192):
+def near_jumps(gt, m, radius: int, step: float = 1.0):
+    """gt `[B,H,W]` px, m `[B,H,W]` mask -> float32 `[B,H,W]`, 1 within ``radius`` px
+    (a square window) of a jump above ``step`` px between two masked neighbours, else 0."""
+    ok = m > 0
+    g = jnp.where(ok, gt, 0.0)
+    dx = (jnp.abs(jnp.diff(g, axis=2)) > step) & ok[:, :, 1:] & ok[:, :, :-1]
+    dy = (jnp.abs(jnp.diff(g, axis=1)) > step) & ok[:, 1:, :] & ok[:, :-1, :]
+    pad = lambda x, before, axis: jnp.pad(x, [(0, 0)] + [((1, 0) if before else (0, 1)) if a == axis else (0, 0)
+                                                         for a in (1, 2)])
+    jump = pad(dx, True, 2) | pad(dx, False, 2) | pad(dy, True, 1) | pad(dy, False, 1)  # both pixels of a jump
+    k = 2 * radius + 1
+    return jax.lax.reduce_window(jump.astype(jnp.float32), 0.0, jax.lax.max, (1, k, k), (1, 1, 1), "SAME")
+
+
+def _weighted_mean(x, w):
+    # w = mask * weight; where, not a product, for the masked-out inf / NaN ground truth
+    return jnp.sum(jnp.where(w > 0, x * w, 0.0)) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def sequence_loss(init_disp_up, preds, gt, valid, max_disp=192, edge_weight: float = 0.0, edge_radius: int = 8):
     """init_disp_up `[B,H,W]`, preds `[N,B,H,W]`, gt/valid `[B,H,W]` (full-res px).
 
     loss = SmoothL1(init) + sum_i gamma^(N-1-i) * L1(pred_i), gamma = 0.9^(15/(N-1)),
-    both means over the masked pixels of the whole batch. Returns (loss, metrics),
-    metrics on the last prediction: EPE and the fraction of pixels under 1/3/5 px.
+    both means over the masked pixels of the whole batch. With ``edge_weight`` w > 0
+    the means are weighted, 1 + w for the pixels within ``edge_radius`` px of a
+    ground-truth jump above 1 px (`near_jumps`), 1 elsewhere (w = 0: the original's
+    loss). Returns (loss, metrics), metrics on the last prediction (unweighted): EPE
+    and the fraction of pixels under 1/3/5 px.
     """
     n = preds.shape[0]
     m = eval_mask(gt, valid, max_disp).astype(jnp.float32)  # the evaluation's mask, as float32 [B,H,W]
+    # a weighted mean is the masked mean under mask m * weight
+    mean, wm = _masked_mean, m
+    if edge_weight:
+        mean, wm = _weighted_mean, m * (1.0 + edge_weight * near_jumps(gt, m, edge_radius))
     gamma = 0.9 ** (15 / (n - 1)) if n > 1 else 1.0
-    terms = [_masked_mean(smooth_l1(init_disp_up - gt), m)]
+    terms = [mean(smooth_l1(init_disp_up - gt), wm)]
     for i in range(n):
-        terms.append((gamma ** (n - 1 - i)) * _masked_mean(jnp.abs(preds[i] - gt), m))
+        terms.append((gamma ** (n - 1 - i)) * mean(jnp.abs(preds[i] - gt), wm))
     loss = terms[0]
     for t in terms[1:]:
         loss = loss + t
