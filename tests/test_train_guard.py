@@ -79,7 +79,7 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-nofusion, tiny-wide-scaled, tiny-wide-settle, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-edges, tiny-wide-edges-strong, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-nofusion, tiny-wide-scaled, tiny-wide-settle, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
@@ -137,6 +137,24 @@ def test_a_mono_loss_the_head_cannot_learn_from_is_refused(change, message):
     assert e.value.code == 2
     check_mono_loss(dataclasses.replace(CONFIG, mono_loss=0.1))  # the backbone recipe trains the mono head
     check_mono_loss(dataclasses.replace(CONFIG, detach_backbone=True))  # no mono loss: nothing to check
+
+
+@pytest.mark.parametrize("change,message", [
+    (dict(edge_loss=-0.5), "--edge_loss must be a finite weight >= 0, got -0.5"),
+    (dict(edge_loss=float("inf")), "--edge_loss must be a finite weight >= 0, got inf"),
+    (dict(edge_loss=2.0, edge_radius=0), "--edge_radius must be a whole number of px >= 1, got 0"),
+])
+def test_a_bad_jump_band_weight_is_refused(change, message):
+    import dataclasses
+
+    from train.configs.tiny_wide_edges import CONFIG
+    from train.train import RunError, check_edge_loss, run
+
+    with pytest.raises(RunError, match=re.escape(message)) as e:
+        run(dataclasses.replace(CONFIG, **change))  # refused before any folder, data or compile
+    assert e.value.code == 2
+    check_edge_loss(CONFIG)  # the recipe's own: 2 within 16 px
+    check_edge_loss(dataclasses.replace(CONFIG, edge_loss=0.0, edge_radius=0))  # no weight: the radius is unread
 
 
 def test_a_dead_mono_head_stops_the_first_step():

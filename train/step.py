@@ -57,6 +57,8 @@ class StepConfig:
     max_disp: int | None = None  # loss mask bound; None = the model's max_disp
     freeze: tuple = ORIGINAL_FREEZE
     mono_loss: float = 0.0  # weight of relative_depth_loss on the mono head (0: the original's loss)
+    edge_loss: float = 0.0  # extra weight of the pixels near a disparity jump in the sequence loss (0: the original's)
+    edge_radius: int = 8  # how near, px
     unroll: bool | None = None  # unroll the refinement scan; None = on CPU only (config.resolve_unroll)
 
 
@@ -96,16 +98,18 @@ def merge(*trees):
     return traverse_util.unflatten_dict(flat)
 
 
-def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, mono_loss=0.0):
+def loss_fn(params, cfg, batch, iters, stop_disp_grad=True, max_disp=None, mono_loss=0.0, edge_loss=0.0,
+            edge_radius=8):
     """Full params + batch {left, right [B,H,W,3] 0..255; disp, valid [B,H,W]} ->
-    (loss [], metrics dict of [] and terms [iters+1]). mono_loss > 0 adds that
+    (loss [], metrics dict of [] and terms [iters+1]). edge_loss > 0 weights the pixels
+    within edge_radius px of a disparity jump 1 + edge_loss (`sequence_loss`). mono_loss > 0 adds that
     weight times `relative_depth_loss` of the mono head's depth (metric "mono") and
     reports the share of its pixels above 0 ("mono_live")."""
     out = forward(params, cfg, batch["left"], batch["right"], iters, train=True, stop_disp_grad=stop_disp_grad)
     f32 = lambda x: x.astype(jnp.float32)  # bf16 compute: the loss is taken in float32
     md = cfg.max_disp if max_disp is None else max_disp
     loss, metrics = sequence_loss(f32(out["init_disp_up"]), f32(out["disp_up_iters"]), batch["disp"],
-                                  batch["valid"], md)
+                                  batch["valid"], md, edge_loss, edge_radius)
     if mono_loss:
         mono = relative_depth_loss(f32(out["mono_depth"]), batch["disp"], batch["valid"], md)
         live = jnp.mean((out["mono_depth"] > 0).astype(jnp.float32))  # 0: a dead final ReLU, no gradient
@@ -228,7 +232,8 @@ def make_step(cfg, sc: StepConfig):
 
     def step(state: TrainState, const, batch):
         def objective(train):
-            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp, sc.mono_loss)
+            return loss_fn(merge(train, const), cfg, batch, sc.iters, sc.stop_disp_grad, sc.max_disp, sc.mono_loss,
+                           sc.edge_loss, sc.edge_radius)
 
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = opt.update(grads, state.opt_state, state.params)

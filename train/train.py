@@ -336,6 +336,14 @@ def check_mono_loss(tc):
         raise RunError(EX_USAGE, "--mono_loss needs the mono head trained, but --freeze holds fnet/mono_head")
 
 
+def check_edge_loss(tc):
+    """The jump band's weight must be a finite weight >= 0 and its radius a whole px >= 1."""
+    if not (math.isfinite(tc.edge_loss) and tc.edge_loss >= 0):
+        raise RunError(EX_USAGE, f"--edge_loss must be a finite weight >= 0, got {tc.edge_loss}")
+    if tc.edge_loss and not (isinstance(tc.edge_radius, int) and tc.edge_radius >= 1):
+        raise RunError(EX_USAGE, f"--edge_radius must be a whole number of px >= 1, got {tc.edge_radius}")
+
+
 def check_mono_live(tc, step, metrics):
     """A mono loss on a head whose depth is 0 on every pixel (its final ReLU dead) trains
     nothing: stop at the first step, before anything is saved, and name the remedy."""
@@ -358,6 +366,7 @@ def run(tc):
     from train.step import StepConfig, init_state, make_step, merge, nonfinite_leaves
 
     check_mono_loss(tc)
+    check_edge_loss(tc)
     parallel.maybe_initialize(tc.distributed)
     ckpt = Checkpointer(tc.ckpt_dir, tc.keep, tc.best_metric if (tc.val_sets or tc.val_synthetic) else None)
     stop = StopFlag(on_exit=ckpt.wait)
@@ -376,7 +385,7 @@ def run(tc):
         mcfg = mcfg.replace(max_disp=int(tc.max_disp))
     sc = StepConfig(lr=tc.lr, total_steps=tc.total_steps, pct_start=tc.pct_start, weight_decay=tc.weight_decay,
                     clip=tc.clip, iters=tc.train_iters, stop_disp_grad=tc.stop_disp_grad, freeze=tuple(tc.freeze),
-                    mono_loss=tc.mono_loss)
+                    mono_loss=tc.mono_loss, edge_loss=tc.edge_loss, edge_radius=tc.edge_radius)
     params = build_params(tc, mcfg)
     if tc.mono_bias is not None:
         params = set_mono_bias(params, tc.mono_bias)

@@ -46,6 +46,8 @@ class TrainConfig:
     train_iters: int = 16  # refinement iterations in the training forward
     stop_disp_grad: bool = True  # detach the disparity at each iteration (the original); False: through all
     mono_loss: float = 0.0  # weight of a scale/shift-invariant loss on the mono head's depth (0: the original); needs detach_backbone False
+    edge_loss: float = 0.0  # extra loss weight of the pixels within edge_radius px of a disparity jump (0: the original's loss)
+    edge_radius: int = 8  # px of the training crop
     mono_bias: float | None = None  # set the mono head's last bias to this before step 0: a dead final ReLU (depth 0 everywhere) has no gradient
     seed: int = 666  # initial weights, data order and augmentation
     max_nonfinite_steps: int = 5  # non-finite steps are skipped; this many in a row stop the run (exit 3)
