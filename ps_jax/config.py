@@ -152,6 +152,9 @@ PRESETS = {
 # stem_dim[:2]): 16-channel matching descriptors (4 per correlation group) and a wider
 # image stem, the parts that carry full-resolution texture into the cost volume
 PRESETS["tiny-wide"] = PRESETS["tiny"].replace(feat_dim=(16, 16, 24, 32), stem_dim=(8, 16, 16, 24, 32))
+# tiny-wide with the small preset's widths at 1/8 and 1/16 too (feature-transfer net and
+# stem), the levels whose features guide the hourglass that makes the geometry volume
+PRESETS["tiny-wider"] = PRESETS["tiny-wide"].replace(feat_dim=(16, 32, 48, 32), stem_dim=(8, 16, 32, 48, 32))
 # tiny-wide without the Affine-Invariant Fusion: the tiny weights' mono head (no pretraining)
 # gives no depth, so the fusion can only pull the initial disparity towards its median
 PRESETS["tiny-wide-nofusion"] = PRESETS["tiny-wide"].replace(fusion="none")

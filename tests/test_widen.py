@@ -95,3 +95,48 @@ def test_widen_refuses_what_it_cannot_grow():
         widen({}, NARROW, WIDE.replace(features=64))
     with pytest.raises(ValueError, match="gwc_group"):
         widen({}, NARROW, WIDE.replace(gwc_group=8))
+
+
+def test_the_wider_preset_grows_the_eighth_and_sixteenth_resolution_widths_exactly():
+    """tiny-wider widens the feature-transfer net and the stem at 1/8 and 1/16 as well;
+    grown from tiny-wide weights it computes their disparity (the descriptor is not
+    widened, so no eps terms)."""
+    wider = PRESETS["tiny-wider"].replace(vit=MICRO)
+    assert wider.feat_dim == (16, 32, 48, 32) and wider.stem_dim == (8, 16, 32, 48, 32)
+    left, right = _pair()
+    from ps_jax.bench import random_params
+
+    p = random_params(WIDE, 4)
+    base = np.asarray(_fwd(WIDE)(p, left, right))
+    grown = widen(p, WIDE, wider)
+    assert _flat(grown)["cnet_2_0/conv/kernel"].shape[2] == 48 + 48  # cat(feats[2], stems[3])
+    assert np.abs(base).mean() > 1.0
+    assert np.abs(np.asarray(_fwd(wider)(grown, left, right)) - base).max() < 1e-3
+
+
+def test_the_command_writes_what_the_run_trains_from(tmp_path, capsys):
+    from ps_jax import convert
+    from train import widen as widen_module
+
+    from ps_jax.bench import random_params
+
+    tiny, wide = PRESETS["tiny"], PRESETS["tiny-wide"]  # the command grows into a named preset
+    narrow = random_params(tiny, 3)
+    src = tmp_path / "narrow.safetensors"
+    convert.save_torch(src, narrow, cfg=tiny)
+    out = tmp_path / "wide.safetensors"
+    assert widen_module.main([str(src), "--preset", "tiny-wide", "--out", str(out), "--seed", "7"]) == 0
+    params, cfg, _ = convert.load_params(out)
+    assert cfg.replace(max_disp=wide.max_disp) == wide and cfg.max_disp == tiny.max_disp
+    want = _flat(widen(narrow, tiny, wide, seed=7))
+    got = _flat(params)
+    assert set(got) == set(want)
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    # the input is never replaced, and a preset it cannot grow into is one line, exit 2
+    assert widen_module.main([str(src), "--preset", "tiny-wide", "--out", str(src)]) == 2
+    assert widen_module.main([str(out), "--preset", "tiny", "--out", str(tmp_path / "x.safetensors")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == f"train.widen: --out {src} is the input; grown weights never replace their checkpoint"
+    assert err[1].startswith("train.widen: widen() only grows feat_dim")
+    assert not (tmp_path / "x.safetensors").exists()

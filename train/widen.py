@@ -21,13 +21,24 @@ Two places are not plain embeddings:
 
 The result matches the narrow model's disparity to a small fraction of a pixel
 (tests/test_widen.py); only the shapes of `feat_dim` and `stem_dim` may grow.
+
+``python -m train.widen CKPT --preset P --out OUT.safetensors [--seed S]`` writes the
+grown weights as a checkpoint of preset P (CKPT's max_disp), what `--widen` with the same
+seed trains from: the start to average a widened run with (`python -m train.average`).
+Exit status: 0 written; 2 bad command line or weights that cannot grow into P (one line).
 """
 from __future__ import annotations
 
+import argparse
 import math
+import sys
+from pathlib import Path
 from typing import Dict, Sequence, Tuple
 
 import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ps_jax.config import PromptStereoConfig
 from ps_jax.convert import weight_fields
@@ -133,3 +144,34 @@ def widen(params, old_cfg: PromptStereoConfig, new_cfg: PromptStereoConfig, seed
             fill[:] = 0.0  # a new output's bias starts at 0
         out[path] = _embed(old, shape, in_map, out_map, fill, is_kernel)
     return unflatten({tuple(k.split("/")): v for k, v in out.items()})
+
+
+def main(argv=None) -> int:
+    from ps_jax import convert, get_config
+
+    ap = argparse.ArgumentParser(prog="python -m train.widen", description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint", type=Path, help="a PromptStereo checkpoint of a narrower preset")
+    ap.add_argument("--preset", required=True, help="the wider preset to grow into, e.g. tiny-wider")
+    ap.add_argument("--out", type=Path, required=True, help="a .safetensors file name (written with its config)")
+    ap.add_argument("--seed", type=int, default=0, help="the new channels' fresh init (a run's --seed)")
+    a = ap.parse_args(argv)
+    try:
+        if a.out.suffix != ".safetensors":
+            raise ValueError(f"--out {a.out}: expected a .safetensors file name")
+        if a.out.resolve() == a.checkpoint.resolve():
+            raise ValueError(f"--out {a.out} is the input; grown weights never replace their checkpoint")
+        params, src_cfg, kind = convert.load_params(a.checkpoint, seed=a.seed)
+        if kind == "dav2":
+            raise ValueError(f"{a.checkpoint}: a Depth Anything V2 checkpoint; its stereo half is not trained weights")
+        want = get_config(a.preset).replace(max_disp=src_cfg.max_disp)
+        grown = widen(params, src_cfg, want, seed=a.seed)
+    except (ValueError, OSError) as e:  # CheckpointError and an unknown preset are ValueErrors
+        print(f"train.widen: {e}", file=sys.stderr)
+        return 2
+    convert.save_torch(a.out, grown, cfg=want)
+    print(f"wrote {a.out}: {a.checkpoint.name} grown into {a.preset} (seed {a.seed})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
