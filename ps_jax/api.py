@@ -15,7 +15,7 @@ from . import compile_cache, convert, input_scale as scaling, memory, trace_cach
 from .config import PromptStereoConfig, get_config
 
 MIN_SIZE = 64  # the original returns NaN below 64 px (1/32 grid of 1)
-DEFAULT_WEIGHTS = "ps_jax_tiny_wide.safetensors"
+DEFAULT_WEIGHTS = "ps_jax_tiny_wider.safetensors"
 # The default weights run on the pair enlarged 1.25x: on held-out synthetic pairs (112,
 # five seeds) EPE 0.96 px / Bad-2 5.3 % against 1.16 / 6.6 at 1x and 0.99 / 5.8 at 1.5x;
 # on 240 pairs 1.375x ties (1.03 / 5.42 against 1.04 / 5.50) at 1.21x the pixels

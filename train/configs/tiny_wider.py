@@ -10,7 +10,10 @@ in the wider model without changing their disparity (train/widen.py); then the s
 run's recipe ("floor" or "real" scenes at 384x768 cropped to 320x640, batch 2) at twice its
 rate, for the new channels to open. Validated at 1.25x on 16 held-out "floor+real" pairs of
 320x640 (seed 3601) and chosen on the held-out sets of `python -m train.heldout`, never on
-a real pair.
+a real pair. 200 steps, 25 minutes at 0.13-0.16 steps/s on a 2-core CPU. Worse than its
+start on five of the seven held-out sets (its own kind 1.20 / 6.02 -> 1.52 / 6.58 EPE px /
+Bad-2 %); the mean with its start (`python -m train.widen` writes the start) gains Bad-2
+on the "floor" sets only, and is where tiny-wider-settle starts.
 
     python train/train.py --config tiny-wider
 """
