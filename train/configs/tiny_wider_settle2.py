@@ -1,0 +1,20 @@
+"""A second pass of tiny-wider-settle's recipe from its weights (the default after the
+twenty-first run), with a new seed, so new scenes, augmentations and held-out pairs: the
+twenty-first gained on most held-out sets at 5e-5, and the sixth run's second OneCycle of
+the same recipe gained again. Validated at 1.25x on 16 held-out "floor+real" pairs of
+320x640 (seed 3801) and chosen on the held-out sets of `python -m train.heldout`, never on
+a real pair.
+
+    python train/train.py --config tiny-wider-settle2
+"""
+
+import dataclasses
+
+from train.configs.tiny_wider_settle import CONFIG as SETTLE
+
+CONFIG = dataclasses.replace(
+    SETTLE,
+    name="tiny-wider-settle2",
+    init="ps_jax/weights/ps_jax_tiny_wider.safetensors",  # tiny-wider-settle's final weights, the default
+    seed=3800,  # new scenes and augmentations (held-out pairs: seed + 1)
+)
