@@ -137,6 +137,6 @@ def test_the_command_writes_what_the_run_trains_from(tmp_path, capsys):
     assert widen_module.main([str(src), "--preset", "tiny-wide", "--out", str(src)]) == 2
     assert widen_module.main([str(out), "--preset", "tiny", "--out", str(tmp_path / "x.safetensors")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[0] == f"train.widen: --out {src} is the input; grown weights never replace their checkpoint"
+    assert err[0] == f"train.widen: --out {src} is the input; a run's start never replaces its checkpoint"
     assert err[1].startswith("train.widen: widen() only grows feat_dim")
     assert not (tmp_path / "x.safetensors").exists()

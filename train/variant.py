@@ -14,7 +14,6 @@ Exit status: 0 written; 2 bad command line or a checkpoint of another width (one
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Dict, List, Tuple
@@ -59,31 +58,17 @@ def start_from(path, cfg, seed: int = 0):
 
 
 def main(argv=None) -> int:
-    from ps_jax import convert, get_config
+    from ps_jax.model import init_params
+    from train.starts import write_start
 
-    ap = argparse.ArgumentParser(prog="python -m train.variant", description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint", type=Path, help="a PromptStereo checkpoint (.safetensors / .pth / orbax folder)")
-    ap.add_argument("--preset", required=True, help="the variant to write, e.g. tiny-wide-nofusion")
-    ap.add_argument("--out", type=Path, required=True, help="a .safetensors file name (written with its config)")
-    ap.add_argument("--seed", type=int, default=0, help="the fresh init of the tensors only the variant has")
-    a = ap.parse_args(argv)
-    try:
-        if a.out.suffix != ".safetensors":
-            raise ValueError(f"--out {a.out}: expected a .safetensors file name")
-        if a.out.resolve() == a.checkpoint.resolve():
-            raise ValueError(f"--out {a.out} is the input; a variant never replaces its checkpoint")
-        params, report, src_cfg, kind = start_from(a.checkpoint, get_config(a.preset), a.seed)
-        if kind == "dav2":
-            raise ValueError(f"{a.checkpoint}: a Depth Anything V2 checkpoint; its stereo half is not trained weights")
-        want = get_config(a.preset).replace(max_disp=src_cfg.max_disp)
-    except (ValueError, OSError) as e:  # CheckpointError and an unknown preset are ValueErrors
-        print(f"train.variant: {e}", file=sys.stderr)
-        return 2
-    convert.save_torch(a.out, params, cfg=want)
-    print(f"wrote {a.out}: {a.preset}; dropped {len(report['dropped'])} tensors"
-          f"{': ' + ', '.join(report['dropped']) if report['dropped'] else ''}; "
-          f"{len(report['new'])} fresh{': ' + ', '.join(report['new']) if report['new'] else ''}")
-    return 0
+    def carry(params, src_cfg, want, seed):
+        params, report = carry_over(params, init_params(want, seed))
+        dropped, new = report["dropped"], report["new"]
+        return params, (f"dropped {len(dropped)} tensors{': ' + ', '.join(dropped) if dropped else ''}; "
+                        f"{len(new)} fresh{': ' + ', '.join(new) if new else ''}")
+
+    return write_start(argv, "python -m train.variant", __doc__.split("\n\n")[0], carry,
+                       "the variant to write, e.g. tiny-wide-nofusion", "the fresh init of the tensors only the variant has")
 
 
 if __name__ == "__main__":

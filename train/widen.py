@@ -29,7 +29,6 @@ Exit status: 0 written; 2 bad command line or weights that cannot grow into P (o
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
@@ -147,30 +146,13 @@ def widen(params, old_cfg: PromptStereoConfig, new_cfg: PromptStereoConfig, seed
 
 
 def main(argv=None) -> int:
-    from ps_jax import convert, get_config
+    from train.starts import write_start
 
-    ap = argparse.ArgumentParser(prog="python -m train.widen", description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint", type=Path, help="a PromptStereo checkpoint of a narrower preset")
-    ap.add_argument("--preset", required=True, help="the wider preset to grow into, e.g. tiny-wider")
-    ap.add_argument("--out", type=Path, required=True, help="a .safetensors file name (written with its config)")
-    ap.add_argument("--seed", type=int, default=0, help="the new channels' fresh init (a run's --seed)")
-    a = ap.parse_args(argv)
-    try:
-        if a.out.suffix != ".safetensors":
-            raise ValueError(f"--out {a.out}: expected a .safetensors file name")
-        if a.out.resolve() == a.checkpoint.resolve():
-            raise ValueError(f"--out {a.out} is the input; grown weights never replace their checkpoint")
-        params, src_cfg, kind = convert.load_params(a.checkpoint, seed=a.seed)
-        if kind == "dav2":
-            raise ValueError(f"{a.checkpoint}: a Depth Anything V2 checkpoint; its stereo half is not trained weights")
-        want = get_config(a.preset).replace(max_disp=src_cfg.max_disp)
-        grown = widen(params, src_cfg, want, seed=a.seed)
-    except (ValueError, OSError) as e:  # CheckpointError and an unknown preset are ValueErrors
-        print(f"train.widen: {e}", file=sys.stderr)
-        return 2
-    convert.save_torch(a.out, grown, cfg=want)
-    print(f"wrote {a.out}: {a.checkpoint.name} grown into {a.preset} (seed {a.seed})")
-    return 0
+    def grow(params, src_cfg, want, seed):
+        return widen(params, src_cfg, want, seed=seed), f"grown from {src_cfg.feat_dim} / {src_cfg.stem_dim} (seed {seed})"
+
+    return write_start(argv, "python -m train.widen", __doc__.split("\n\n")[0], grow,
+                       "the wider preset to grow into, e.g. tiny-wider", "the new channels' fresh init (a run's --seed)")
 
 
 if __name__ == "__main__":
