@@ -28,9 +28,9 @@ def near_jumps(gt, m, radius: int, step: float = 1.0):
     g = jnp.where(ok, gt, 0.0)
     dx = (jnp.abs(jnp.diff(g, axis=2)) > step) & ok[:, :, 1:] & ok[:, :, :-1]
     dy = (jnp.abs(jnp.diff(g, axis=1)) > step) & ok[:, 1:, :] & ok[:, :-1, :]
-    pad = lambda x, before, axis: jnp.pad(x, [(0, 0)] + [((1, 0) if before else (0, 1)) if a == axis else (0, 0)
-                                                         for a in (1, 2)])
-    jump = pad(dx, True, 2) | pad(dx, False, 2) | pad(dy, True, 1) | pad(dy, False, 1)  # both pixels of a jump
+    right, left = ((0, 0), (0, 0), (1, 0)), ((0, 0), (0, 0), (0, 1))  # dx [B,H,W-1] onto either pixel
+    below, above = ((0, 0), (1, 0), (0, 0)), ((0, 0), (0, 1), (0, 0))  # dy [B,H-1,W] likewise
+    jump = jnp.pad(dx, right) | jnp.pad(dx, left) | jnp.pad(dy, below) | jnp.pad(dy, above)  # both pixels of a jump
     k = 2 * radius + 1
     return jax.lax.reduce_window(jump.astype(jnp.float32), 0.0, jax.lax.max, (1, k, k), (1, 1, 1), "SAME")
 
