@@ -50,8 +50,9 @@ def test_tiny_compiles_without_ynnpack_wider_models_without_avx512_and_vitl_spli
 def test_dinov2_as_a_program_of_its_own_gives_the_one_programs_disparity(tiny_params, golden, monkeypatch,
                                                                           tmp_path):
     """The tiny model run as ViT-L runs without AVX-512 (DINOv2 compiled on its own, its
-    output handed to the rest), through the plain jitted path and the trace cache: the
-    one program's disparity, and the original's (tiny golden, 32 iterations)."""
+    output handed to the rest), through the plain jitted path and the trace cache: with
+    the rest's kernels the one program's disparity, with XLA's default kernels for DINOv2
+    (YNNPACK, whose rounding differs by CPU) the original's (tiny golden, 32 iterations)."""
     import ps_jax
     from ps_jax import trace_cache
 
@@ -61,7 +62,9 @@ def test_dinov2_as_a_program_of_its_own_gives_the_one_programs_disparity(tiny_pa
     model = ps_jax.Model(params, cfg)
     monkeypatch.setattr(trace_cache, "folder", lambda: None)
     one = model.predict(left, right, iters=32)
-    monkeypatch.setattr(xla_options, "backbone_options", lambda cfg, *a, **k: ())
+    rest = xla_options.compiler_options(cfg)
+    # the split alone: DINOv2 on its own with the rest's kernels
+    monkeypatch.setattr(xla_options, "backbone_options", lambda cfg, *a, **k: rest)
     plain = model.predict(left, right, iters=32)
     monkeypatch.setattr(trace_cache, "folder", lambda: tmp_path)
     cached = model.predict(left, right, iters=32)
@@ -74,14 +77,21 @@ def test_dinov2_as_a_program_of_its_own_gives_the_one_programs_disparity(tiny_pa
     def untraced(*a, **k):
         raise AssertionError("the model was traced on a trace-cache hit")
 
+    forward, encode_vit = model_lib.forward, model_lib.encode_vit
     monkeypatch.setattr(model_lib, "forward", untraced)
     monkeypatch.setattr(model_lib, "encode_vit", untraced)
     np.testing.assert_array_equal(model.predict(left, right, iters=32), cached)
     trace_cache._exported_program.cache_clear()
     ref = nhwc(z["disp_up_final"])[0, ..., 0]
     for split in (plain, cached):
-        assert np.abs(split - one).max() < 1e-4
+        assert np.abs(split - one).max() < 1e-5  # the same kernels: 0 on a Zen 5, rounding at most
         assert np.abs(split - ref).max() < DISP_TOL
+    monkeypatch.setattr(model_lib, "forward", forward)
+    monkeypatch.setattr(model_lib, "encode_vit", encode_vit)
+    monkeypatch.setattr(trace_cache, "folder", lambda: None)
+    monkeypatch.setattr(xla_options, "backbone_options", lambda cfg, *a, **k: ())  # XLA's default kernels
+    default_kernels = model.predict(left, right, iters=32)
+    assert np.abs(default_kernels - ref).max() < DISP_TOL
 
 
 def test_the_chosen_program_has_no_ynnpack_fusion_and_the_original_disparity(tiny_params, golden, monkeypatch):
