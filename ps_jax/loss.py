@@ -32,7 +32,9 @@ def near_jumps(gt, m, radius: int, step: float = 1.0):
     below, above = ((0, 0), (1, 0), (0, 0)), ((0, 0), (0, 1), (0, 0))  # dy [B,H-1,W] likewise
     jump = jnp.pad(dx, right) | jnp.pad(dx, left) | jnp.pad(dy, below) | jnp.pad(dy, above)  # both pixels of a jump
     k = 2 * radius + 1
-    return jax.lax.reduce_window(jump.astype(jnp.float32), 0.0, jax.lax.max, (1, k, k), (1, 1, 1), "SAME")
+    dilate = lambda x, window: jax.lax.reduce_window(x, 0.0, jax.lax.max, window, (1, 1, 1), "SAME")
+    # a square window's max is a column max of a row max: 2k reads a pixel instead of k^2
+    return dilate(dilate(jump.astype(jnp.float32), (1, 1, k)), (1, k, 1))
 
 
 def _weighted_mean(x, w):
