@@ -69,6 +69,31 @@ def test_score_pools_pixels():
     assert bad == 0.0 and epe == pytest.approx(2.0 * share + 0.5 * (1 - share), rel=1e-9)
 
 
+def test_dense_scoring_counts_the_occluded_pixels_too():
+    spec = heldout.HeldOut("holes", (11,), (2,), (64, 128), 30.0)
+    vis = [np.asarray(v, bool) for _, _, _, v in heldout.pairs(spec)]
+    dense = [(np.asarray(v, bool), g) for _, _, g, v in heldout.pairs(spec, dense=True)]
+    assert all(m.all() for m, _ in dense) and sum(m.sum() for m in vis) < sum(m.size for m in vis)
+    # the same scenes: only the mask differs
+    assert all(np.array_equal(g, p[2]) for (_, g), p in zip(dense, heldout.pairs(spec)))
+
+    class _OffOnOccluded(_Offset):
+        """Exact on the visible pixels, 5 px off on the occluded ones."""
+
+        def predict(self, left, right, iters):
+            gt = np.nan_to_num(self.gts.pop(0))
+            return gt + 5.0 * ~self.masks.pop(0)
+
+    m = _OffOnOccluded(spec, big=0.0)
+    m.masks = list(vis)
+    assert heldout.score(m, spec) == (0.0, 0.0)
+    share = sum((~v).sum() for v in vis) / sum(v.size for v in vis)
+    m = _OffOnOccluded(spec, big=0.0)
+    m.gts, m.masks = [g for _, g in dense], list(vis)
+    epe, bad = heldout.score(m, spec, dense=True)
+    assert epe == pytest.approx(5.0 * share, rel=1e-6) and bad == pytest.approx(100.0 * share, rel=1e-6)
+
+
 def test_a_non_finite_prediction_is_not_hidden():
     spec = heldout.HeldOut("real", (11,), (1,), (64, 128), 30.0)
 

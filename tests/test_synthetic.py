@@ -77,6 +77,27 @@ def test_exact_match_and_occlusions_at_integer_disparities():
     assert hidden > 0
 
 
+def test_dense_ground_truth_marks_the_occluded_pixels_of_the_same_scene():
+    """dense=True: the same pair and disparity, valid on every pixel; the pixels it adds
+    are the occluded ones, whose disparity is the left view's own surface there."""
+    kw = dict(min_disp=2, max_disp=40, length=4, seed=9, style="holes")
+    vis, dense = SyntheticStereo(96, 192, **kw), SyntheticStereo(96, 192, dense=True, **kw)
+    added = 0
+    for i in range(4):
+        a, b = vis[i], dense[i]
+        assert all(np.array_equal(a[k], b[k]) for k in ("left", "right", "disp"))
+        assert b["valid"].dtype == np.float32 and (b["valid"] == 1).all()
+        occ = a["valid"] == 0
+        added += occ.sum()
+        x = np.arange(192)[None, :]
+        # the left edge's band (match outside the right view) is among them, with its disparity
+        assert occ[x - a["disp"] < 0].all() and np.isfinite(b["disp"][occ]).all()
+    assert added > 0.05 * 4 * 96 * 192  # occlusions are a real share of a scene, not a border case
+    # render_scene takes the flag too: frontal planes at whole disparities stay whole on every pixel
+    s = render_scene(np.random.default_rng(3), 80, 160, 0, 32, noise=0.0, gain=0.0, integer=True, dense=True)
+    assert (s["valid"] == 1).all() and (s["disp"] == np.rint(s["disp"])).all()
+
+
 def test_photo_texture_is_the_photo_bilinear_and_mirrored():
     from train.data.synthetic import _PhotoTexture
 

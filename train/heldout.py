@@ -10,7 +10,9 @@ pixels, Bad-2 the share of them off by more than 2 px (each pair scored by
 ``ps_jax.metrics.image_metrics``: its mask, the ground truth at or above the protocol's
 limit, 192 or the model's larger range, left out). The pairs run at the default weights'
 input scale and range (``ps_jax.api.DEFAULT_WEIGHTS_INPUT_SCALE``, ``..._MAX_DISP``: 1.25,
-160), 16 iterations, unless told otherwise.
+160), 16 iterations, unless told otherwise. ``--dense`` scores every pixel, the occluded
+ones (hidden in the right view or outside it) too, as a real benchmark's "all" mask does;
+the scenes are the same.
 
 Prints one markdown row per checkpoint (EPE px / Bad-2 % per set).
 Exit status: 0 done; 2 bad command line or a checkpoint that does not load.
@@ -63,26 +65,27 @@ SETS = {
 DEFAULT_SETS = ("floor-256", "floor-192", "holes-192", "far-192", "real-256", "real-240")
 
 
-def pairs(spec: HeldOut):
-    """-> iterator of (left uint8 [H, W, 3], right, gt float32 [H, W], valid float32 [H, W], 1 where scored)."""
+def pairs(spec: HeldOut, dense: bool = False):
+    """-> iterator of (left uint8 [H, W, 3], right, gt float32 [H, W], valid float32 [H, W], 1 where scored:
+    the visible pixels, or with ``dense`` every pixel)."""
     from train.data.synthetic import SyntheticStereo
 
     for seed, n in zip(spec.seeds, spec.pairs):
         ds = SyntheticStereo(*spec.size, max_disp=spec.max_disp, length=n, seed=seed, photos="skimage",
-                             photo_prob=0.6, style=spec.style)
+                             photo_prob=0.6, style=spec.style, dense=dense)
         for s in ds.samples():
             yield s.left, s.right, s.disp, s.valid
 
 
-def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0):
+def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0, dense: bool = False):
     """Pooled (EPE px, Bad-threshold %) of ``model`` over the set: each pair scored by
     ``ps_jax.metrics.image_metrics`` (its mask, the protocol's limit for the model's range),
-    weighted by its valid pixels."""
+    weighted by its valid pixels (with ``dense``, every pixel is valid)."""
     from ps_jax.metrics import image_metrics, protocol_max_disp
 
     limit = protocol_max_disp(getattr(getattr(model, "config", None), "max_disp", None))
     results = [image_metrics(model.predict(left, right, iters=iters), gt, valid, threshold, limit)
-               for left, right, gt, valid in pairs(spec)]
+               for left, right, gt, valid in pairs(spec, dense)]
     n = sum(r.valid_pixels for r in results)
     epe = math.fsum(r.epe * r.valid_pixels for r in results if r.valid_pixels) / n
     bad = math.fsum(r.bad * r.valid_pixels for r in results if r.valid_pixels) / n
@@ -98,6 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--input-scale", type=float, default=DEFAULT_WEIGHTS_INPUT_SCALE)
     ap.add_argument("--max-disp", type=int, default=DEFAULT_WEIGHTS_MAX_DISP)
     ap.add_argument("--iters", type=int, default=16)
+    ap.add_argument("--dense", action="store_true", help="score every pixel, occluded ones too (default: the visible ones)")
     a = ap.parse_args(argv)
 
     import ps_jax
@@ -112,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         cells = []
         for s in a.sets:  # each set on stderr as it is done: a row of 7 sets takes minutes
-            cells.append(score(model, SETS[s], a.iters))
+            cells.append(score(model, SETS[s], a.iters, dense=a.dense))
             print(f"{path.name} {s}: {cells[-1][0]:.3f} / {cells[-1][1]:.3f}", file=sys.stderr, flush=True)
         print(f"| {path.name} | " + " | ".join(f"{epe:.2f} / {b:.2f}" for epe, b in cells) + " |", flush=True)
     return 0

@@ -216,7 +216,8 @@ def build_loader(tc, step):
         h, w = tc.synth_size
         try:
             source = SyntheticStereo(h, w, max_disp=tc.synth_max_disp, length=tc.synth_length, seed=tc.seed,
-                                     photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style)
+                                     photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style,
+                                     dense=tc.synth_dense)
         except (RuntimeError, OSError, ValueError) as e:  # photo textures missing or unreadable
             raise SystemExit(f"--synth_photos={tc.synth_photos}: {e}") from None
     else:
@@ -256,7 +257,8 @@ def validate(tc, params, mcfg):
         from train.data.synthetic import SyntheticStereo
 
         ds = SyntheticStereo(*tc.crop, max_disp=tc.synth_max_disp, length=tc.val_synthetic, seed=tc.seed + 1,
-                             photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style)
+                             photos=tc.synth_photos, photo_prob=tc.synth_photo_prob, style=tc.synth_style,
+                             dense=tc.synth_dense)
         score("synthetic", ds.samples(), 2.0)
     for name, root in tc.val_sets:
         if Path(root).is_dir():

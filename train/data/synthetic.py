@@ -14,7 +14,10 @@ so both views are point samples of the same functions:
 
 Hence ``left(x, y) == right(x - d(x, y), y)`` holds exactly wherever the left
 point is visible in the right view; ``valid`` marks those pixels (0 where the
-point is hidden behind a nearer surface or its match leaves the frame).
+point is hidden behind a nearer surface or its match leaves the frame). With
+``dense=True`` every pixel is marked: an occluded left pixel still shows a surface of
+known disparity, and dense ground truth (as SceneFlow's) teaches what to predict there,
+which real benchmarks score ("all" pixels) and the visible-only mask never shows.
 
 Optionally some surfaces carry real photographs instead (``photos=``; "skimage"
 takes the sample photographs scikit-image ships, never its Motorcycle stereo pair,
@@ -516,10 +519,11 @@ def _shade(layers, idx, x, y):
 
 
 def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9), noise=1.5, gain=0.05,
-                 slant=0.25, integer=False, photos=None, photo_prob=0.5, style="basic"):
+                 slant=0.25, integer=False, photos=None, photo_prob=0.5, style="basic", dense=False):
     """Render one scene (noise: sensor noise std; gain: max per-view gain change;
     photos: optional uint8 [h, w, 3] textures, each surface's with photo_prob;
-    style: a SceneStyle or the name of one in STYLES).
+    style: a SceneStyle or the name of one in STYLES; dense: ``valid`` 1 on every pixel,
+    occluded ones included, instead of the visible ones only; the scene is the same).
 
     Returns a dict with ``left``/``right`` uint8 [H, W, 3], ``disp`` float32
     [H, W] (left view, x_right = x_left - disp) and ``valid`` float32 [H, W].
@@ -560,7 +564,7 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
         "left": to_u8(left),
         "right": to_u8(right),
         "disp": ld.astype(np.float32).reshape(h, w),
-        "valid": valid.astype(np.float32).reshape(h, w),
+        "valid": (np.ones_like(valid) if dense else valid).astype(np.float32).reshape(h, w),
     }
 
 
@@ -590,11 +594,13 @@ class SyntheticStereo:
     :func:`render_scene` plus ``sparse=False`` and ``dilate=False`` so it can go
     through the training augmentor like a file dataset. ``style``: a SceneStyle,
     a name of STYLES, or names joined by '+' ("floor+real": each scene one of them,
-    drawn evenly from its own stream of ``(seed, i)``).
+    drawn evenly from its own stream of ``(seed, i)``). ``dense``: the ground truth on
+    every pixel, occluded ones included (see :func:`render_scene`).
     """
 
     def __init__(self, height=256, width=512, min_disp=0.0, max_disp=64.0, length=100_000,
-                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05, photos=None, photo_prob=0.5, style="basic"):
+                 seed=0, n_layers=(3, 9), noise=1.5, gain=0.05, photos=None, photo_prob=0.5, style="basic",
+                 dense=False):
         self.height, self.width = int(height), int(width)
         self.min_disp, self.max_disp = float(min_disp), float(max_disp)
         self.length, self.seed = int(length), int(seed)
@@ -603,6 +609,7 @@ class SyntheticStereo:
         self.photos, self.photo_prob = load_photos(photos) if photos else None, float(photo_prob)
         # "a+b": each scene one of the styles, evenly; an unknown name fails here, not in a loader worker
         self.styles = _styles(style)
+        self.dense = bool(dense)
 
     def __len__(self):
         return self.length
@@ -616,7 +623,7 @@ class SyntheticStereo:
             style = self.styles[np.random.default_rng([self.seed, 8, int(index)]).integers(len(self.styles))]
         out = render_scene(rng, self.height, self.width, self.min_disp, self.max_disp,
                            self.n_layers, self.noise, self.gain, photos=self.photos, photo_prob=self.photo_prob,
-                           style=style)
+                           style=style, dense=self.dense)
         out["sparse"] = False
         out["dilate"] = False
         return out
