@@ -17,6 +17,6 @@ from train.configs.tiny_wider_settle import CONFIG as SETTLE
 CONFIG = dataclasses.replace(
     SETTLE,
     name="tiny-wider-settle2",
-    init="ps_jax/weights/ps_jax_tiny_wider.safetensors",  # tiny-wider-settle's final weights, the default now
+    init="train/init/ps_jax_tiny_wider_settle.safetensors",  # tiny-wider-settle's final weights
     seed=3800,  # new scenes and augmentations (held-out pairs: seed + 1)
 )
