@@ -6,8 +6,8 @@ better everywhere, checks whether the rate rather than the width did that. Start
 the mean of tiny-wider's final weights and its widened start (made by the commands
 below); validated at 1.25x on 16 held-out "floor+real" pairs of 320x640 (seed 3701) and
 chosen on the held-out sets of `python -m train.heldout`, never on a real pair. 200
-steps, 24 minutes at 0.15 steps/s on a 2-core CPU. Its final weights are the shipped
-default (ps_jax/weights/ps_jax_tiny_wider.safetensors): held-out, 1.25x, 16 it, EPE px /
+steps, 24 minutes at 0.15 steps/s on a 2-core CPU. Its final weights were the shipped
+default until tiny-wider-dense-settle2 (kept as train/init/ps_jax_tiny_wider_settle.safetensors): held-out, 1.25x, 16 it, EPE px /
 Bad-2 %, the default before -> these: its own kind at 320x640 1.20 / 6.02 -> 1.20 / 5.67,
 "floor" 256x512 2.42 / 14.89 -> 2.47 / 13.79, the 240 "real" 1.01 / 5.30 -> 1.00 / 5.09,
 all 376 pairs 1.19 / 6.26 -> 1.19 / 6.03. Its start is kept as
@@ -17,7 +17,7 @@ train/init/ps_jax_tiny_wider_mean.safetensors, which the commands below make:
     python -m train.widen train/init/ps_jax_tiny_wide_big_mean.safetensors --preset tiny-wider --seed 3600 --out runs/tiny-wider_start.safetensors
     python -m train.average runs/tiny-wider_start.safetensors runs/tiny-wider/final.safetensors --out train/init/ps_jax_tiny_wider_mean.safetensors
     python train/train.py --config tiny-wider-settle
-    cp runs/tiny-wider-settle/final.safetensors ps_jax/weights/ps_jax_tiny_wider.safetensors
+    cp runs/tiny-wider-settle/final.safetensors train/init/ps_jax_tiny_wider_settle.safetensors
 """
 
 import dataclasses
