@@ -544,7 +544,7 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
     # a left point is seen in the right view iff no surface is in front at x - d
     xr = x - ld
     valid = (xr >= 0) & (xr <= w - 1)
-    for k, lay in enumerate(layers):
+    for k, lay in enumerate(layers if not dense else ()):  # dense: every pixel, no visibility test
         xl = lay.left_x(xr, y)
         in_front = lay.inside(xl, y) & (lay.disp(xl, y) > ld + _EPS) & (li != k)
         valid &= ~in_front
