@@ -77,20 +77,18 @@ def test_dense_scoring_counts_the_occluded_pixels_too():
     # the same scenes: only the mask differs
     assert all(np.array_equal(g, p[2]) for (_, g), p in zip(dense, heldout.pairs(spec)))
 
-    class _OffOnOccluded(_Offset):
+    class _OffOnOccluded:
         """Exact on the visible pixels, 5 px off on the occluded ones."""
 
-        def predict(self, left, right, iters):
-            gt = np.nan_to_num(self.gts.pop(0))
-            return gt + 5.0 * ~self.masks.pop(0)
+        def __init__(self):
+            self.gts, self.hidden = [np.nan_to_num(g) for _, g in dense], [~v for v in vis]
 
-    m = _OffOnOccluded(spec, big=0.0)
-    m.masks = list(vis)
-    assert heldout.score(m, spec) == (0.0, 0.0)
+        def predict(self, left, right, iters):
+            return self.gts.pop(0) + 5.0 * self.hidden.pop(0)
+
+    assert heldout.score(_OffOnOccluded(), spec) == (0.0, 0.0)
     share = sum((~v).sum() for v in vis) / sum(v.size for v in vis)
-    m = _OffOnOccluded(spec, big=0.0)
-    m.gts, m.masks = [g for _, g in dense], list(vis)
-    epe, bad = heldout.score(m, spec, dense=True)
+    epe, bad = heldout.score(_OffOnOccluded(), spec, dense=True)
     assert epe == pytest.approx(5.0 * share, rel=1e-6) and bad == pytest.approx(100.0 * share, rel=1e-6)
 
 

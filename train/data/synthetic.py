@@ -543,11 +543,14 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
 
     # a left point is seen in the right view iff no surface is in front at x - d
     xr = x - ld
-    valid = (xr >= 0) & (xr <= w - 1)
-    for k, lay in enumerate(layers if not dense else ()):  # dense: every pixel, no visibility test
-        xl = lay.left_x(xr, y)
-        in_front = lay.inside(xl, y) & (lay.disp(xl, y) > ld + _EPS) & (li != k)
-        valid &= ~in_front
+    if dense:  # every left pixel shows a surface of known disparity: no visibility test
+        valid = np.ones(h * w, bool)
+    else:
+        valid = (xr >= 0) & (xr <= w - 1)
+        for k, lay in enumerate(layers):
+            xl = lay.left_x(xr, y)
+            in_front = lay.inside(xl, y) & (lay.disp(xl, y) > ld + _EPS) & (li != k)
+            valid &= ~in_front
 
     if style.blur > 0:
         left, right = _defocus(rng, left.reshape(h, w, 3), right.reshape(h, w, 3), style.blur)
@@ -564,7 +567,7 @@ def render_scene(rng, height, width, min_disp=0.0, max_disp=64.0, n_layers=(3, 9
         "left": to_u8(left),
         "right": to_u8(right),
         "disp": ld.astype(np.float32).reshape(h, w),
-        "valid": (np.ones_like(valid) if dense else valid).astype(np.float32).reshape(h, w),
+        "valid": valid.astype(np.float32).reshape(h, w),
     }
 
 
