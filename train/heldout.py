@@ -14,7 +14,9 @@ input scale and range (``ps_jax.api.DEFAULT_WEIGHTS_INPUT_SCALE``, ``..._MAX_DIS
 ones (hidden in the right view or outside it) too, as a real benchmark's "all" mask does;
 the scenes are the same.
 
-Prints one markdown row per checkpoint (EPE px / Bad-2 % per set).
+Prints one markdown row per checkpoint (EPE px / Bad-2 % per set) and, with more than one
+set, an "all" column: each figure averaged over the sets weighted by their pairs (the
+figure the default weights are chosen by, `pooled`).
 Exit status: 0 done; 2 bad command line or a checkpoint that does not load.
 """
 
@@ -92,6 +94,13 @@ def score(model, spec: HeldOut, iters: int = 16, threshold: float = 2.0, dense: 
     return epe, bad
 
 
+def pooled(cells: Sequence[Tuple[float, float]], sets: Sequence[str]) -> Tuple[float, float]:
+    """(EPE, Bad-2) per set -> their means weighted by each set's pairs (a pair counts
+    once whatever its size, so the 240 small "real" pairs weigh what their number says)."""
+    w = [SETS[s].n for s in sets]
+    return tuple(math.fsum(c[i] * n for c, n in zip(cells, w)) / sum(w) for i in (0, 1))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from ps_jax.api import DEFAULT_WEIGHTS_INPUT_SCALE, DEFAULT_WEIGHTS_MAX_DISP
 
@@ -106,8 +115,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import ps_jax
 
-    print("| checkpoint | " + " | ".join(f"{s} ({SETS[s].n})" for s in a.sets) + " |")
-    print("|---" * (len(a.sets) + 1) + "|")
+    everything = [f"all ({sum(SETS[s].n for s in a.sets)})"] if len(a.sets) > 1 else []
+    print("| checkpoint | " + " | ".join([f"{s} ({SETS[s].n})" for s in a.sets] + everything) + " |")
+    print("|---" * (len(a.sets) + len(everything) + 1) + "|")
     for path in a.checkpoints:
         try:
             model = ps_jax.load_model(path, max_disp=a.max_disp, input_scale=a.input_scale)
@@ -118,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s in a.sets:  # each set on stderr as it is done: a row of 7 sets takes minutes
             cells.append(score(model, SETS[s], a.iters, dense=a.dense))
             print(f"{path.name} {s}: {cells[-1][0]:.3f} / {cells[-1][1]:.3f}", file=sys.stderr, flush=True)
+        if everything:
+            cells.append(pooled(cells, a.sets))
         print(f"| {path.name} | " + " | ".join(f"{epe:.2f} / {b:.2f}" for epe, b in cells) + " |", flush=True)
     return 0
 
