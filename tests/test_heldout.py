@@ -108,7 +108,7 @@ def test_a_non_finite_prediction_is_not_hidden():
 def test_pooled_weighs_each_set_by_its_pairs():
     sets = ["mix-320", "floor-256", "floor-192", "holes-192", "far-192", "real-256", "real-240"]
     assert [heldout.SETS[s].n for s in sets] == [16, 16, 24, 24, 32, 24, 240]
-    # the shipped default's dense row in the README, and its "all 376" cell
+    # tiny-wider-dense-settle2's dense row in the README, and its "all 376" cell
     cells = [(1.55, 8.50), (3.15, 17.20), (2.56, 15.21), (2.42, 11.88), (1.90, 9.71), (1.83, 8.24), (1.72, 9.09)]
     epe, bad = heldout.pooled(cells, sets)
     assert round(epe, 2) == 1.89 and round(bad, 2) == 9.98
