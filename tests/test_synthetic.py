@@ -310,6 +310,40 @@ def test_floor_style_puts_the_scene_on_a_plain_ground_plane():
     assert 0.3 < np.mean(floors) < 0.7, np.mean(floors)
 
 
+def test_plain_style_cuts_the_contrast_of_a_third_of_the_other_surfaces():
+    from train.data.synthetic import STYLES, SceneStyle, _make_scene, _Plain
+
+    h, w, lo, hi = 96, 192, 0.0, 40.0
+    yy, xx = np.mgrid[0:h, 0:w]
+    x, y = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
+    every = SceneStyle(plain_prob=1.0)
+    for seed in range(6):
+        layers = _make_scene(np.random.default_rng(seed), h, w, lo, hi, 4, style=every)
+        assert len(layers) == 5 and all(isinstance(lay.texture, _Plain) for lay in layers)
+        for lay in layers:
+            plain, raw = lay.texture(x, y), lay.texture.texture(x, y)
+            # contrast 10-50 % of the surface's, brightness 50-100 % (the spread scales by both)
+            assert 0.05 * raw.std(0).max() - 1e-3 < plain.std(0).max() < 0.51 * raw.std(0).max() + 1e-3
+            assert 0.5 * raw.mean() - 1e-3 <= plain.mean() <= raw.mean() + 1e-3
+    # a frontal integer scene (the exact-match check case) stays untouched
+    assert not any(isinstance(lay.texture, _Plain)
+                   for lay in _make_scene(np.random.default_rng(0), h, w, lo, hi, 4, integer=True, style=every))
+    assert_views_match(SyntheticStereo(h, w, max_disp=hi, length=6, seed=5, noise=0.0, gain=0.0, style=every), lo, hi)
+    # the named style is "floor" with a third of the other surfaces plain; the floor is cut once, not twice
+    assert STYLES["plain"] == dataclasses.replace(STYLES["floor"], plain_prob=STYLES["plain"].plain_prob)
+    shares, floors = [], 0
+    for s in range(40):
+        layers = _make_scene(np.random.default_rng(s), h, w, lo, hi, 6, style=STYLES["plain"])
+        others = [layers[0]] + [lay for lay in layers[1:] if not (isinstance(lay.shape, tuple) and lay.shape[3] > h + w)]
+        if len(others) < len(layers):
+            floors += 1
+            floor = next(lay for lay in layers[1:] if lay not in others)
+            assert isinstance(floor.texture, _Plain) and not isinstance(floor.texture.texture, _Plain)
+        shares += [isinstance(lay.texture, _Plain) for lay in others]
+    assert 0.22 < np.mean(shares) < 0.45, np.mean(shares)
+    assert 10 < floors < 30, floors
+
+
 def test_joined_styles_draw_each_scene_from_one_of_them():
     import pytest
     from train.data.synthetic import render_scene

@@ -31,7 +31,7 @@ class TrainConfig:
     synth_photo_prob: float = 0.5  # share of the surfaces that show a photograph
     synth_length: int = 1_000_000  # scenes per pass over the synthetic set
     synth_style: str = "basic"  # scene style(s) of train/data/synthetic.py: 'basic', 'real', 'far', 'holes',
-    # 'floor', or names joined by '+' ('floor+real': each scene one of them, evenly)
+    # 'floor', 'plain', or names joined by '+' ('floor+real': each scene one of them, evenly)
     synth_dense: bool = False  # ground truth on occluded pixels too (as SceneFlow's), not the visible ones only
     crop: tuple[int, int] = (384, 768)  # training crop (H W) after the augmentor
     aug_scale: tuple[float, float] = (-0.2, 0.4)  # log2 range of the augmentor's random scaling (the original's)

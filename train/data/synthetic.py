@@ -244,7 +244,10 @@ class SceneStyle:
     (35-75 % down the frame, tilted up to 0.08 rad) to the bottom, its disparity rising
     from the background's at the horizon towards the range's near end (at most 0.6 px per
     row) and its texture plain and shaded (contrast 15-60 %, brightness 40-100 % of the
-    surface's), as concrete or tarmac under objects is.
+    surface's), as concrete or tarmac under objects is; plain_prob: share of the other
+    surfaces (the background and the shapes) whose texture is cut the same way (contrast
+    10-50 %, brightness 50-100 %), as painted walls, plastic and lacquered metal are,
+    where matching must be exact on weak texture.
     """
 
     curve_prob: float = 0.0
@@ -256,12 +259,14 @@ class SceneStyle:
     far_prob: float = 0.0
     hole_prob: float = 0.0
     floor_prob: float = 0.0
+    plain_prob: float = 0.0
 
 
 # named styles: "basic" is what the first default weights were trained on; "far" is "real"
 # with half the backgrounds distant (real scenes reach small disparities; "real" rarely does);
 # "holes" is "far" with a third of the shapes perforated (real objects are not solid discs);
-# "floor" is "holes" with half the scenes standing on a plain, shaded ground plane
+# "floor" is "holes" with half the scenes standing on a plain, shaded ground plane;
+# "plain" is "floor" with a third of the other surfaces weakly textured too
 STYLES = {
     "basic": SceneStyle(),
     "real": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3),
@@ -271,6 +276,8 @@ STYLES = {
                         far_prob=0.5, hole_prob=0.33),
     "floor": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
                         far_prob=0.5, hole_prob=0.33, floor_prob=0.5),
+    "plain": SceneStyle(curve_prob=0.3, thin_prob=0.12, blur=1.2, gamma=0.15, channel_gain=0.08, noise_min=0.3,
+                        far_prob=0.5, hole_prob=0.33, floor_prob=0.5, plain_prob=0.33),
 }
 
 
@@ -393,16 +400,23 @@ def _make_scene(rng, h, w, dmin, dmax, n_layers, slant=0.25, integer=False, phot
     extent_h, extent_w = h + 8, w + dmax + 16
     ox, oy = -8.0, -4.0
 
-    def texture():
+    def raw_texture():
         # the procedural path draws nothing extra, so scenes without photos stay as they were
         if photos and rng.random() < photo_prob:
             return _make_photo_texture(rng, photos)
         return _make_texture(rng, extent_h, extent_w, ox, oy)
 
+    def texture():
+        tex = raw_texture()
+        # drawn only when the style has it, so other styles' scenes stay as they were
+        if style.plain_prob > 0 and not integer and rng.random() < style.plain_prob:
+            tex = _plain(rng, tex, h, w, (0.1, 0.5), (0.5, 1.0))
+        return tex
+
     layers = [_Layer(u00, b, c, None, texture())]
     floor = None
     if style.floor_prob > 0 and not integer and rng.random() < style.floor_prob:
-        floor = _floor(rng, h, w, dmin, dmax, layers[0], texture())
+        floor = _floor(rng, h, w, dmin, dmax, layers[0], raw_texture())
         layers.append(floor)
     for _ in range(n_layers):
         kind = rng.choice(["ellipse", "rect", "poly"], p=[0.3, 0.35, 0.35])
@@ -484,10 +498,15 @@ def _floor(rng, h, w, dmin, dmax, back, tex):
     b, c = -g * sa, g * ca
     big = 2.0 * (h + w)  # a square whose top edge is the horizon and which covers the frame below it
     shape = ("rect", w / 2 - big * sa, yh + big * ca, big, big, ang, None)
+    return _Layer(dh - b * (w / 2) - c * yh, b, c, shape, _plain(rng, tex, h, w, (0.15, 0.6), (0.4, 1.0)))
+
+
+def _plain(rng, tex, h, w, contrast, gain):
+    """``tex`` with its contrast cut to a draw from ``contrast`` and its brightness to one
+    from ``gain`` (fractions), about its mean colour over the frame; a _Plain."""
     gy, gx = np.mgrid[0:h:8, 0:w:8]
     mean = tex(gx.ravel().astype(np.float64), gy.ravel().astype(np.float64)).mean(0)
-    plain = _Plain(tex, mean.astype(np.float32), float(rng.uniform(0.15, 0.6)), float(rng.uniform(0.4, 1.0)))
-    return _Layer(dh - b * (w / 2) - c * yh, b, c, shape, plain)
+    return _Plain(tex, mean.astype(np.float32), float(rng.uniform(*contrast)), float(rng.uniform(*gain)))
 
 
 def _front(layers, xs_of, y):
