@@ -79,7 +79,7 @@ def test_undecodable_sample_is_named_and_skipped_the_same_way_on_resume(tmp_path
 def test_unknown_config_lists_known_ones():
     r = subprocess.run(TRAIN + ["--config", "nope"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-edges, tiny-wide-edges-strong, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-nofusion, tiny-wide-scaled, tiny-wide-settle, tiny-wider, tiny-wider-dense, tiny-wider-dense-settle, tiny-wider-dense-settle2, tiny-wider-dense-settle3, tiny-wider-dense-settle4, tiny-wider-dense-settle5, tiny-wider-plain, tiny-wider-plain2, tiny-wider-plain3, tiny-wider-settle, tiny-wider-settle2, unlimited"
+    assert r.stderr.strip() == "train.py: unknown config 'nope'; known: sceneflow, tiny-real, tiny-real-backbone, tiny-real-backbone2, tiny-real-large, tiny-real-mono, tiny-synthetic, tiny-wide, tiny-wide-big, tiny-wide-edges, tiny-wide-edges-strong, tiny-wide-far, tiny-wide-floor, tiny-wide-holes, tiny-wide-large, tiny-wide-mix, tiny-wide-nofusion, tiny-wide-scaled, tiny-wide-settle, tiny-wider, tiny-wider-dense, tiny-wider-dense-settle, tiny-wider-dense-settle2, tiny-wider-dense-settle3, tiny-wider-dense-settle4, tiny-wider-dense-settle5, tiny-wider-gpu, tiny-wider-plain, tiny-wider-plain2, tiny-wider-plain3, tiny-wider-settle, tiny-wider-settle2, unlimited"
 
 
 def test_help_lists_the_fields_and_overrides_parse():
