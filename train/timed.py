@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -41,6 +40,8 @@ from pathlib import Path
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ps_jax import fileio  # noqa: E402
 
 TRAIN = [sys.executable, str(Path(__file__).resolve().parent / "train.py")]
 EX_USAGE = 2
@@ -88,19 +89,14 @@ def _wait(proc, deadline, grace):
 
 
 def _copy(src, out):
-    """Copy ``src`` into folder ``out`` whole or not at all (a temporary name, then a rename)."""
-    dst = Path(out) / Path(src).name
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+    """Copy ``src`` into folder ``out``, whole or not at all."""
+    with open(src, "rb") as f, fileio.atomic_write(Path(out) / Path(src).name) as g:
+        shutil.copyfileobj(f, g)
 
 
 def _tar(folder, out):
-    dst = Path(out) / "checkpoints.tar"
-    tmp = dst.with_name(".checkpoints.tar.tmp")
-    with tarfile.open(tmp, "w") as t:
+    with fileio.atomic_write(Path(out) / "checkpoints.tar") as f, tarfile.open(fileobj=f, mode="w") as t:
         t.add(folder, arcname=Path(folder).name)
-    os.replace(tmp, dst)
 
 
 def parse(argv):
@@ -194,9 +190,7 @@ def _keep(out, tc, plan):
         _copy(tc.export, out)
     elif plan["total_steps"] >= 1 and Path(tc.ckpt_dir).is_dir() and any(Path(tc.ckpt_dir).iterdir()):
         _tar(tc.ckpt_dir, out)
-    tmp = out / ".plan.json.tmp"
-    tmp.write_text(json.dumps(plan, indent=1) + "\n")
-    os.replace(tmp, out / "plan.json")
+    fileio.write_text(out / "plan.json", json.dumps(plan, indent=1) + "\n")
 
 
 if __name__ == "__main__":
