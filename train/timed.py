@@ -168,27 +168,27 @@ def main(argv=None, train=TRAIN):
                    deadline, args.grace)
         # SIGTERM can land in the exit after the export: a file written by this run is the whole schedule's
         plan["exported"] = bool(tc.export) and Path(tc.export).exists() and Path(tc.export).stat().st_mtime >= begun
-        print(f"timed: train.py exited {rc} after {time.time() - t0 - wall:.0f} s", flush=True)
+        print(f"timed: train.py exited {rc} after {time.time() - begun:.0f} s", flush=True)
         if rc != 0 and plan["exported"]:
             print(f"timed: {tc.export} was written before that: the schedule is complete", flush=True)
             rc = 0
     plan.update(exit_status=rc, total_wall_s=round(time.time() - t0, 1))
     if args.out:
-        _keep(args.out, tc, plan)
+        _keep(args.out, tc, plan, ran=steps >= args.min_steps)
     return rc
 
 
-def _keep(out, tc, plan):
-    """The run's artefacts into ``out``: metrics.jsonl, the export when the run wrote one,
-    else checkpoints.tar when it saved any; plan.json last."""
+def _keep(out, tc, plan, ran):
+    """The run's artefacts into ``out``: when it ``ran``, metrics.jsonl and the export it
+    wrote, else checkpoints.tar when it saved any; plan.json last."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = Path(tc.log_dir) / "metrics.jsonl"
-    if plan["total_steps"] >= 1 and metrics.exists():
+    if ran and metrics.exists():
         _copy(metrics, out)
     if plan.get("exported"):
         _copy(tc.export, out)
-    elif plan["total_steps"] >= 1 and Path(tc.ckpt_dir).is_dir() and any(Path(tc.ckpt_dir).iterdir()):
+    elif ran and Path(tc.ckpt_dir).is_dir() and any(Path(tc.ckpt_dir).iterdir()):
         _tar(tc.ckpt_dir, out)
     fileio.write_text(out / "plan.json", json.dumps(plan, indent=1) + "\n")
 
