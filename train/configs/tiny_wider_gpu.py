@@ -3,7 +3,8 @@
 Every pass since tiny-wider-dense-settle5 ran 200 steps of batch 2 (400 scenes, 2 h on a
 2-core AVX2 CPU); the held-out all-pixel Bad-2 has stopped falling at that size (9.48 %
 after tiny-wider-plain2, 9.60 % after a third pass, 9.49 % for the mean of the two). One
-GPU draws scenes on a dozen cores as fast as it steps: batch 8, the rate 1e-4 for it, and
+GPU with a dozen loader cores should see far more scenes in minutes (an estimate, not yet
+measured: 0.68 s to draw one 384x768 scene on one core here): batch 8, the rate 1e-4, and
 the schedule's length from `python -m train.timed`, which measures the step rate and fits
 a whole OneCycle into the budget (`total_steps` below is only its placeholder). Otherwise
 tiny-wider-plain2's data ("plain+real", dense ground truth, rendered 384x768 up to 115 px,
