@@ -132,6 +132,8 @@ def main(argv=None):
     ap.add_argument("--iters", type=int, nargs="+", default=[8, 16, 32])
     ap.add_argument("--input-scale", type=float, default=None,
                     help="the model's input scale (default: 1.25 for the package weights, 1 for a checkpoint)")
+    ap.add_argument("--polish", action=argparse.BooleanOptionalAction, default=None,
+                    help="the model's polish (default: on for the package weights, off for a checkpoint)")
     ap.add_argument("--regions", action="store_true",
                     help="also split the error of the first --iters and of SGBM (3WAY, block 5, 64 disparities, "
                          "holes filled from the left) by occluded / near an edge / elsewhere")
@@ -140,8 +142,9 @@ def main(argv=None):
 
     left, right, gt = load_motorcycle()
     rows = []
-    model = ps_jax.load_model(a.checkpoint, input_scale=a.input_scale)
+    model = ps_jax.load_model(a.checkpoint, input_scale=a.input_scale, polish=a.polish)
     at = f", input scale {model.input_scale:g}" if model.input_scale != 1 else ""
+    at += ", polished" if model.polish is not None else ""
     preds = {}
     for it in a.iters:
         preds[it] = np.asarray(model.predict(left, right, it))

@@ -23,6 +23,14 @@ DEFAULT_WEIGHTS_INPUT_SCALE = 1.25
 # Their cost-volume range in the network's pixels: 160 at 1.25x, the range they were
 # last trained with (train/configs/tiny_wide_big.py), 128 px of the input
 DEFAULT_WEIGHTS_MAX_DISP = 160
+# ... and their disparity is polished at full resolution (`ps_jax.polish`, PolishConfig()):
+# on the 376 held-out dense pairs of `python -m train.heldout --dense` EPE 1.78 -> 1.72 px,
+# Bad-2 9.48 -> 9.09 %, every one of the seven sets better on both
+DEFAULT_WEIGHTS_POLISH = True
+# ... at 16 iterations, what they were chosen at (`train.heldout`'s default); a
+# checkpoint given by path runs the original's 32
+DEFAULT_WEIGHTS_ITERS = 16
+DEFAULT_ITERS = 32
 
 
 def pad_amounts(h: int, w: int, multiple: int = 32):
@@ -54,6 +62,27 @@ def _backbone_fn(params, left, right, cfg: PromptStereoConfig):
 
 
 _predict = jax.jit(_predict_fn, static_argnames=("cfg",))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _polish(left, right, disp, cfg):
+    from .polish import polish
+
+    return polish(left, right, disp, cfg)[0]
+
+
+def as_polish(polish):
+    """``load_model``'s ``polish`` -> a `ps_jax.polish.PolishConfig` or None (off):
+    True is the default `PolishConfig()`, False or None off, a PolishConfig itself."""
+    from .polish import PolishConfig
+
+    if polish is True:
+        return PolishConfig()
+    if polish is None or polish is False:
+        return None
+    if isinstance(polish, PolishConfig):
+        return polish
+    raise ValueError(f"polish must be True, False, None or a ps_jax.polish.PolishConfig, got {polish!r}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -109,10 +138,13 @@ def pad_images(x: np.ndarray, multiple: int = 32):
 class Model:
     """A loaded PromptStereo: `config`, `params` (plain dict), `trained`, `name`, and
     `input_scale`: the factor the pair is resized by before the network (1: as given;
-    the disparity always comes back in the input's pixels, `ps_jax.input_scale`)."""
+    the disparity always comes back in the input's pixels, `ps_jax.input_scale`), and
+    `polish`: the `ps_jax.polish.PolishConfig` its disparity is polished with at the
+    input's resolution, or None (as the network gives it); `iters`: the refinement
+    iterations `predict` runs when not told."""
 
     def __init__(self, params, config: PromptStereoConfig, trained: bool = True, name: str = "promptstereo",
-                 input_scale: float = 1.0):
+                 input_scale: float = 1.0, polish=None, iters: int = DEFAULT_ITERS):
         # `convert.DeferredParams`: checked weights converted on first use of `params`
         self._deferred = params if isinstance(params, convert.DeferredParams) else None
         self._params = None if self._deferred is not None else jax.tree_util.tree_map(jnp.asarray, params)
@@ -120,6 +152,10 @@ class Model:
         self.trained = trained
         self.name = name
         self.input_scale = scaling.check_scale(input_scale)
+        self.polish = as_polish(polish)
+        if int(iters) < 1:
+            raise ValueError(f"iters must be >= 1, got {iters}")
+        self.iters = int(iters)
 
     @property
     def params(self):
@@ -199,11 +235,12 @@ class Model:
         return memory.check_memory(self.config, batch, height, width, self.padded_shape(height, width),
                                    self.param_bytes(), max_memory, self.input_scale)
 
-    def predict(self, left, right, iters: int = 32, tol: Optional[float] = None, strict_range: bool = False,
+    def predict(self, left, right, iters: Optional[int] = None, tol: Optional[float] = None, strict_range: bool = False,
                 max_memory: Optional[int] = None):
         """left/right `[H,W,3]` or `[B,H,W,3]` RGB 0..255 (uint8 or float), any size ->
         float32 disparity `[H,W]` or `[B,H,W]` in pixels (left view).
 
+        iters: refinement iterations (None: `Model.iters`).
         tol: adaptive iterations: each image stops once its mean |update| falls below
         `tol` full-resolution pixels (at most `iters`); then the result is
         (disparity, iterations used per image `[B]` int32, or an int for one image).
@@ -213,8 +250,10 @@ class Model:
         (`ps_jax.memory.estimate_bytes`) exceeds ``max_memory`` bytes (None: the
         machine's available memory) raises `memory.MemoryLimitError`. With
         `input_scale` != 1 the network runs on the resized pair and its disparity is
-        resized back to `[H,W]` and expressed in the input's pixels."""
+        resized back to `[H,W]` and expressed in the input's pixels; with `polish` set,
+        it is then polished against the pair as given (`ps_jax.polish`)."""
         left, right = self._check(left, right, strict_range)
+        iters = self.iters if iters is None else iters
         if int(iters) < 1:
             raise ValueError(f"iters must be >= 1, got {iters}")
         single = left.ndim == 3
@@ -228,6 +267,7 @@ class Model:
             raise ValueError(f"at input_scale {self.input_scale:g} a {h}x{w} pair becomes {sh}x{sw}, below the "
                              f"{MIN_SIZE}x{MIN_SIZE} pixels the network needs")
         self.check_memory(h, w, left.shape[0], max_memory)
+        given = (left, right)
         if (sh, sw) != (h, w):
             left, right = (scaling.resize_images_host(x, sh, sw) for x in (left, right))
         left, crop = pad_images(left)
@@ -240,6 +280,9 @@ class Model:
         disp = np.asarray(disp)[:, crop[0], crop[1]]
         if (sh, sw) != (h, w):
             disp = scaling.disparity_to_input_host(disp, h, w)
+        if self.polish is not None:
+            # float32 on the host: uint8 and float pairs share one program
+            disp = _polish(*(np.asarray(x, np.float32) for x in given), np.asarray(disp, np.float32), cfg=self.polish)
         disp = np.ascontiguousarray(np.asarray(disp))
         used = np.asarray(used)
         if single:
@@ -259,7 +302,7 @@ def _default_weights() -> Optional[Path]:
 
 def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: str = "float32",
                seed: int = 0, compilation_cache: Optional[bool] = None,
-               input_scale: Optional[float] = None) -> Model:
+               input_scale: Optional[float] = None, polish=None) -> Model:
     """Load PromptStereo weights.
 
     path: an official PromptStereo .safetensors / .pth, a Depth Anything V2 .pth (->
@@ -274,6 +317,11 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     in the pixels of the pair it sees (the input times input_scale).
     input_scale: resize the pair by this factor before the network (`Model.input_scale`;
     default 1 for a checkpoint given by path).
+    polish: polish the disparity at the input's resolution (`Model.polish`, `ps_jax.polish`):
+    True (`PolishConfig()`), False, or a `PolishConfig`; None: on for the package's
+    default weights (`DEFAULT_WEIGHTS_POLISH`), off for a checkpoint given by path.
+    The model's `iters` (what `predict` runs when not told): 16 for the package's default
+    weights (`DEFAULT_WEIGHTS_ITERS`), the original's 32 otherwise.
     A .safetensors is checked at once (every tensor for NaN/inf, every key and shape
     against the model) and its tensors are converted into the model's arrays on first
     use, after `predict` has its first program, so that compiling and the weights do not
@@ -284,6 +332,7 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
     """
     if input_scale is not None:
         scaling.check_scale(input_scale)  # before any loading: a bad value fails at once
+    as_polish(polish)  # likewise
     compile_cache.enable_compilation_cache(compilation_cache)
     if path is None:
         if max_disp is None:
@@ -295,10 +344,15 @@ def load_model(path=None, preset=None, max_disp: Optional[int] = None, dtype: st
             from .model import init_params
 
             return Model(init_params(cfg, jax.random.PRNGKey(seed)), cfg, trained=False, name="untrained-tiny",
-                         input_scale=1.0 if input_scale is None else input_scale)
+                         input_scale=1.0 if input_scale is None else input_scale, polish=polish)
         if input_scale is None:
             input_scale = DEFAULT_WEIGHTS_INPUT_SCALE
+        if polish is None:
+            polish = DEFAULT_WEIGHTS_POLISH
+        iters = DEFAULT_WEIGHTS_ITERS
+    else:
+        iters = DEFAULT_ITERS
     path = Path(path)
     params, cfg, kind = convert.load_params(path, preset, max_disp, seed, defer=True)
     return Model(params, cfg.replace(dtype=dtype), trained=kind != "dav2", name=path.stem,
-                 input_scale=1.0 if input_scale is None else input_scale)
+                 input_scale=1.0 if input_scale is None else input_scale, polish=polish, iters=iters)

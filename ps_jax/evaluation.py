@@ -35,7 +35,8 @@ class Runner:
 
     def __init__(self, model, iters: int, retime: bool = True, log=None, refused=None, **predict_options):
         self.model = model
-        self.iters = iters
+        # None: the model's own count (`Model.iters`; 32 for a model without one)
+        self.iters = int(getattr(model, "iters", 32)) if iters is None else iters
         self.retime = retime
         self.log = log  # called with a line when a new shape compiles (None: quiet)
         self.refused = dict(refused or {})
@@ -126,7 +127,7 @@ def protocol_threshold(dataset_name: str) -> float:
     return eval_config(dataset_name).threshold
 
 
-def evaluate(model, dataset: Sequence[Sample], *, iters: int = 32, threshold: float | None = None,
+def evaluate(model, dataset: Sequence[Sample], *, iters: int | None = None, threshold: float | None = None,
              max_disp: float | None = None, indices: Iterable[int] | None = None, runner: Runner | None = None,
              scores: metrics.MetricAccumulator | None = None,
              on_bad: Callable[[int, ValueError], None] | None = None) -> Iterator[ImageEval]:

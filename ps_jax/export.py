@@ -47,7 +47,7 @@ def _nest(flat: Dict[str, jax.Array]):
     return tree.unflatten({tuple(k.split("/")): v for k, v in flat.items()})
 
 
-def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32,
+def export_model(model, height: int, width: int, batch: int = 1, iters: Optional[int] = None,
                  platforms: Optional[Sequence[str]] = None) -> jax.export.Exported:
     """`jax.export` of the inference of `model` (a `ps_jax.Model`) for raw inputs
     float32 `[batch,height,width,3]`; `platforms` e.g. ("cpu", "cuda") (default: the
@@ -55,8 +55,10 @@ def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32
     from .api import MIN_SIZE, pad_amounts
     from .input_scale import disparity_to_input, resize_images
     from .model import forward
+    from .polish import polish
     if min(height, width) < MIN_SIZE:
         raise ValueError(f"export size must be at least {MIN_SIZE}x{MIN_SIZE}, got {height}x{width}")
+    iters = int(getattr(model, "iters", 32)) if iters is None else iters
     if batch < 1 or iters < 1:
         raise ValueError(f"batch and iters must be >= 1, got batch {batch}, iters {iters}")
     cfg = model.config
@@ -67,15 +69,19 @@ def export_model(model, height: int, width: int, batch: int = 1, iters: int = 32
                          f"below the {MIN_SIZE}x{MIN_SIZE} pixels the network needs")
     (t, b), (l, r) = pad_amounts(sh, sw)
     pad = ((0, 0), (t, b), (l, r), (0, 0))
+    polish_cfg = getattr(model, "polish", None)
 
     def infer(weights, left, right):
         params = _nest(weights)
+        given = (left, right)
         if (sh, sw) != (height, width):
             left, right = resize_images(left, sh, sw), resize_images(right, sh, sw)
         disp = forward(params, cfg, jnp.pad(left, pad, mode="edge"), jnp.pad(right, pad, mode="edge"),
                        iters)["disp"]
         disp = disp[:, t:t + sh, l:l + sw].astype(jnp.float32)
-        return disparity_to_input(disp, height, width)
+        disp = disparity_to_input(disp, height, width)
+        # the model's polish is part of the program too
+        return disp if polish_cfg is None else polish(*given, disp, polish_cfg)[0]
 
     weights = {k: jax.ShapeDtypeStruct(v.shape, jnp.float32) for k, v in flat_weights(model.params).items()}
     image = jax.ShapeDtypeStruct((batch, height, width, 3), jnp.float32)
@@ -98,7 +104,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def save_exported(out, model, height: int, width: int, batch: int = 1, iters: int = 32,
+def save_exported(out, model, height: int, width: int, batch: int = 1, iters: Optional[int] = None,
                   platforms: Optional[Sequence[str]] = None) -> Path:
     """Export `model` and write the folder `out` (must not exist) atomically."""
     from safetensors.numpy import save as st_save
@@ -106,10 +112,12 @@ def save_exported(out, model, height: int, width: int, batch: int = 1, iters: in
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"output exists, not overwriting: {out}")
+    iters = int(getattr(model, "iters", 32)) if iters is None else iters
     exp = export_model(model, height, width, batch, iters, platforms)
     meta = dict(format=FORMAT, input_shape=[batch, height, width, 3], input_dtype="float32",
                 output_shape=[batch, height, width], iters=iters, dtype=model.config.dtype,
                 input_scale=model.input_scale,
+                polish=None if getattr(model, "polish", None) is None else dataclasses.asdict(model.polish),
                 platforms=list(exp.platforms), padding="included (replicate to a multiple of 32, cropped back)",
                 name=getattr(model, "name", "promptstereo"),
                 config=json.loads(config_to_json(model.config)))

@@ -31,6 +31,8 @@ def load_model(args):
             extra["input_scale"] = check_scale(args.input_scale)
         except ValueError as e:
             raise CLIError(str(e).replace("input_scale", "--input-scale")) from None
+    if getattr(args, "polish", None) is not None:
+        extra["polish"] = args.polish
     print(f"loading {where} ...", flush=True)
     t0 = time.perf_counter()
     try:
@@ -43,6 +45,8 @@ def load_model(args):
         # any loader failure (bad format, missing or mis-shaped keys) is a bad-input error
         raise CLIError(f"cannot load checkpoint: {e}", where) from None
     print(f"loaded in {time.perf_counter() - t0:.1f} s", flush=True)
+    if getattr(args, "iters", 0) is None:  # not given: the model's own count
+        args.iters = int(getattr(model, "iters", 32))
     return model
 
 
@@ -75,6 +79,7 @@ def banner(model, dtype: str, iters: int) -> list[str]:
     name = getattr(model, "name", "model")
     scale = float(getattr(model, "input_scale", 1.0))
     at = f", input scale {scale:g}" if scale != 1 else ""
+    at += ", polished" if getattr(model, "polish", None) is not None else ""
     top = model_max_disp(model)
     lines = [f"model: {name} (max_disp {top if top is None else f'{top:g}'}{at}, dtype {dtype}, iters {iters})"]
     if getattr(model, "trained", True) is False:

@@ -40,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        if args.iters < 1:
+        if getattr(args, "iters", None) is not None and args.iters < 1:
             raise CLIError("--iters must be at least 1")
         return args.func(args) or 0
     except CLIError as e:

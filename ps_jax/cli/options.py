@@ -23,7 +23,11 @@ def model_args(p: argparse.ArgumentParser, required: bool = False) -> None:
     p.add_argument("--input-scale", type=float, default=None, metavar="S",
                    help="resize the pair by S before the network, the disparity back after it "
                         "(default: 1.25 for the package weights, 1 for a --checkpoint)")
-    p.add_argument("--iters", type=int, default=32, help="refinement iterations (default 32)")
+    p.add_argument("--polish", action=argparse.BooleanOptionalAction, default=None,
+                   help="polish the disparity at the input's resolution (ps_jax.polish; default: on for the "
+                        "package weights, off for a --checkpoint)")
+    p.add_argument("--iters", type=int, default=None,
+                   help="refinement iterations (default: 16 for the package weights, 32 for a --checkpoint)")
     p.add_argument("--no-compilation-cache", action="store_true",
                    help="do not use the persistent compilation cache (~/.cache/ps-jax/xla; "
                         "also PS_JAX_COMPILATION_CACHE=0)")
