@@ -3,7 +3,7 @@
 Propagation, for the jumps: the network's 1/4-resolution disparity blurs a depth edge
 over a few pixels, where each side's disparity lies a few pixels away along the row or
 column. Every pixel tries its neighbours' disparities (``shifts``) as hypotheses, scored
-by the ZNCC below over a small window of the right view warped by the shifted field, and
+by a ZNCC (below) over a small window of the right view warped by the shifted field, and
 takes the best one when it scores clearly higher (``margin``) than its own, scores well
 (``floor``) and lies within ``max_jump`` px of its own (a far hypothesis is more often a
 false match in an occluded band than a missed jump).
@@ -86,20 +86,27 @@ def _box_mean(x, radius: int):
     return s / (k * k)
 
 
-def _zncc(a, b, radius: int, eps: float = 1e-3):
-    """ZNCC of ``a`` and ``b`` over the window, and ``a``'s standard deviation. [..., H, W]."""
-    ma, mb = _box_mean(a, radius), _box_mean(b, radius)
-    va = jnp.maximum(_box_mean(a * a, radius) - ma * ma, 0.0)
-    vb = jnp.maximum(_box_mean(b * b, radius) - mb * mb, 0.0)
-    cov = _box_mean(a * b, radius) - ma * mb
-    return cov / jnp.sqrt(va * vb + eps), jnp.sqrt(va)
+def _variance(a, radius: int, mean=None):
+    """Grey-level variance over the window (``mean``: its box mean, when known)."""
+    mean = _box_mean(a, radius) if mean is None else mean
+    return jnp.maximum(_box_mean(a * a, radius) - mean * mean, 0.0)
 
 
-def _scores(gl, gr, fields, radius: int):
-    """ZNCC of the left view and the right view warped by each field. fields [K, B, H, W]
-    -> [K, B, H, W]; one field at a time (``lax.map``), so the memory is K maps, not K x 8."""
+def _scores(gl, gr, fields, radius: int, eps: float = 1e-3):
+    """ZNCC over the window of the left view and the right view warped by each field.
+    fields [K, B, H, W] -> [K, B, H, W]; one field at a time (``lax.map``), so the memory is
+    K maps, not K x 8; the left view's window statistics once, outside the map."""
     xs = jnp.arange(gl.shape[-1], dtype=jnp.float32)
-    return jax.lax.map(lambda d: _zncc(gl, sample_linear_zeros(gr, xs - d), radius)[0], fields)
+    ml = _box_mean(gl, radius)
+    vl = _variance(gl, radius, ml)
+
+    def zncc(d):
+        r = sample_linear_zeros(gr, xs - d)
+        mr = _box_mean(r, radius)
+        cov = _box_mean(gl * r, radius) - ml * mr
+        return cov / jnp.sqrt(vl * _variance(r, radius, mr) + eps)
+
+    return jax.lax.map(zncc, fields)
 
 
 def _pass(gl, gr, disp, cfg: PolishConfig):
@@ -110,7 +117,7 @@ def _pass(gl, gr, disp, cfg: PolishConfig):
     lo, hi = disp + offs[0], disp + offs[-1]  # x - d stays inside the right view for every offset
     xs = jnp.arange(w, dtype=jnp.float32)
     inside = (xs - hi >= 0) & (xs - lo <= w - 1)
-    _, std = _zncc(gl, gl, cfg.radius)
+    std = jnp.sqrt(_variance(gl, cfg.radius))
     best = jnp.argmax(score, axis=0)  # [B, H, W]
     k = offs.shape[0]
     interior = (best > 0) & (best < k - 1)
